@@ -1,0 +1,60 @@
+"""Unit quaternions: agreement with the SO(3) functions of common.geometry."""
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from common.geometry import so3_exp, so3_log
+from common.quaternion import (
+    quat_conjugate,
+    quat_error,
+    quat_from_matrix,
+    quat_from_rotvec,
+    quat_integrate,
+    quat_multiply,
+    quat_rate_matrix,
+    quat_to_matrix,
+    quat_to_rotvec,
+)
+
+rotvecs = st.lists(st.floats(-1.8, 1.8), min_size=3, max_size=3).map(np.array)
+
+
+@given(rotvecs)
+def test_matrix_of_the_quaternion_of_a_rotation_vector_is_its_exponential(zeta):
+    assert np.allclose(quat_to_matrix(quat_from_rotvec(zeta)), so3_exp(zeta), atol=1e-12)
+    assert np.allclose(quat_to_matrix(quat_from_matrix(so3_exp(zeta))), so3_exp(zeta), atol=1e-9)
+
+
+@given(rotvecs)
+def test_rotation_vector_round_trip(zeta):
+    assert np.allclose(quat_to_rotvec(quat_from_rotvec(zeta)), so3_log(so3_exp(zeta)), atol=1e-9)
+
+
+@given(rotvecs, rotvecs)
+def test_product_composes_rotations(a, b):
+    qa, qb = quat_from_rotvec(a), quat_from_rotvec(b)
+    assert np.allclose(quat_to_matrix(quat_multiply(qa, qb)), so3_exp(a) @ so3_exp(b), atol=1e-12)
+    assert np.allclose(quat_multiply(qa, quat_conjugate(qa)), [1, 0, 0, 0], atol=1e-12)
+
+
+@given(rotvecs, rotvecs)
+def test_error_is_zero_only_at_agreement_and_ignores_the_sign(a, b):
+    qa, qb = quat_from_rotvec(a), quat_from_rotvec(b)
+    assert np.allclose(quat_error(qa, qa), 0.0, atol=1e-12)
+    assert np.allclose(quat_error(qa, qb), quat_error(-qa, qb), atol=1e-12)
+    # 2ε is close to the body-frame rotation vector from actual to desired
+    rel = so3_log(so3_exp(b).T @ so3_exp(a))
+    theta = np.linalg.norm(rel)
+    assert np.allclose(quat_error(qa, qb), np.sin(theta / 2) * rel / max(theta, 1e-300), atol=1e-9)
+
+
+def test_integration_matches_the_rate_matrix_and_the_exponential():
+    q = quat_from_rotvec(np.array([0.3, -0.2, 0.5]))
+    omega = np.array([0.4, 1.0, -0.7])
+    dt = 1e-6
+    assert np.allclose(
+        (quat_integrate(q, omega, dt) - q) / dt, quat_rate_matrix(q) @ omega, atol=1e-5
+    )
+    q1 = quat_integrate(q, omega, 0.5)
+    assert np.allclose(quat_to_matrix(q1), quat_to_matrix(q) @ so3_exp(omega * 0.5), atol=1e-12)
