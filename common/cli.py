@@ -17,7 +17,7 @@ from common.config import ConfigError, list_scenarios, load_scenario
 from common.launcher import RunAborted
 from common.net import NetConfigError, NetError
 
-EXIT_OK, EXIT_UNSTABLE, EXIT_USAGE, EXIT_ABORTED = 0, 1, 2, 4
+EXIT_OK, EXIT_UNSTABLE, EXIT_USAGE, EXIT_NO_NODE, EXIT_ABORTED = 0, 1, 2, 3, 4
 DEFAULT_SCENARIO = "paper-experiment"
 
 
@@ -119,6 +119,28 @@ def _parser() -> argparse.ArgumentParser:
         metavar="PORT",
         help="line-based control port on 127.0.0.1 for the TCP proxy: 'blackhole on', "
         "'blackhole off', 'stats' (0 = any free port, printed at start)",
+    )
+
+    engage = sub.add_parser(
+        "engage",
+        help="ask running nodes in hold to re-engage (through align); needed when "
+        "[safety] auto_reengage = false",
+    )
+    engage.add_argument(
+        "--run",
+        type=Path,
+        default=None,
+        help="run folder of a `teleop run` in progress (reads its session.json: sid, endpoints)",
+    )
+    engage.add_argument(
+        "--sid", default=None, help="session id (default: from --run, else 'default')"
+    )
+    engage.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode")
+    engage.add_argument("--connect", action="append", default=[], help="Zenoh connect endpoint")
+    engage.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config (e.g. secured)")
+    engage.add_argument("--role", choices=("slave", "master", "both"), default="both")
+    engage.add_argument(
+        "--timeout", type=float, default=5.0, help="seconds to wait for the nodes (default 5)"
     )
 
     router = sub.add_parser("router", help="a Zenoh router (there is no zenohd on PyPI)")
@@ -262,6 +284,47 @@ def _cmd_link(args: argparse.Namespace) -> int:
         session.close()
 
 
+def _cmd_engage(args: argparse.Namespace) -> int:
+    from common.commands import encode_command
+    from common.net import command_key, open_session, put_when_matched
+
+    sid, connect = args.sid, list(args.connect)
+    if args.run is not None:
+        info = _read_session_file(args.run)
+        sid = sid or info["sid"]
+        connect = connect or list(info["endpoints"].values())
+    args.connect, args.listen = connect, []
+    roles = ("master", "slave") if args.role == "both" else (args.role,)
+    with open_session(_net(args)) as session:
+        missing = [
+            role
+            for role in roles
+            if not put_when_matched(
+                session, command_key(sid or "default", role), encode_command("engage"), args.timeout
+            )
+        ]
+    if missing:
+        print(
+            f"teleop engage: no {' or '.join(missing)} node of session {sid or 'default'!r} "
+            f"listened within {args.timeout} s (check --sid and --connect)",
+            file=sys.stderr,
+        )
+        return EXIT_NO_NODE
+    print(f"teleop engage: sent to {', '.join(roles)}")
+    return EXIT_OK
+
+
+def _read_session_file(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / "session.json"
+    try:
+        info = json.loads(path.read_text())
+        if isinstance(info["sid"], str) and isinstance(info["endpoints"], dict):
+            return dict(info)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"--run: cannot read {path}: {exc}") from exc
+    raise ConfigError(f"--run: {path} has no sid/endpoints")
+
+
 def _cmd_router(args: argparse.Namespace) -> int:
     from common.net import NetConfig, open_session
     from common.runtime.realtime import StopFlag
@@ -323,6 +386,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_link(args)
         if args.command == "router":
             return _cmd_router(args)
+        if args.command == "engage":
+            return _cmd_engage(args)
         if args.command == "scenarios":
             for name in list_scenarios():
                 print(name)

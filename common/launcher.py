@@ -171,6 +171,9 @@ def run_distributed(
     sid = f"run{secrets.token_hex(4)}"
     ports = {role: free_tcp_port() for role in ROLES}
     commands = _child_commands(out / "config.toml", out, sid, ports)
+    # what `teleop engage --run OUT` (or any other tool) needs to join the session
+    endpoints = {role: f"tcp/127.0.0.1:{port}" for role, port in ports.items()}
+    (out / "session.json").write_text(json.dumps({"sid": sid, "endpoints": endpoints}) + "\n")
     procs: dict[str, subprocess.Popen[bytes]] = {}
     exit_codes: dict[str, int | None] = {}
     aborted = ""

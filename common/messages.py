@@ -1,7 +1,7 @@
 """Versioned msgpack wire schema of the per-period state message, and its validating decoder.
 
 Each node (master or slave) publishes one :class:`StateMessage` every control period (500 Hz).
-On the wire it is a msgpack map with short keys (schema version 1):
+On the wire it is a msgpack map with short keys (schema version 2):
 
 ==========  =======================================================================  ==========
 key         meaning                                                                  unit
@@ -9,7 +9,8 @@ key         meaning                                                             
 ``v``       schema version, int, = :data:`SCHEMA_VERSION`
 ``sid``     session id, 1..64 chars of ``[A-Za-z0-9_-]``
 ``role``    sender role, ``"master"`` | ``"slave"``
-``seq``     sequence number, int >= 0, strictly increasing per sender
+``seq``     sequence number, int >= 0, strictly increasing per sender incarnation
+``inc``     sender incarnation, int in [1, 2**63 - 1], drawn at random per process start
 ``t``       sender wall time (the clock the receiver compares against, see below)    s
 ``ts``      sender simulated time                                                    s
 ``p``       [3] estimated target position in the sender's camera frame (OpenCV)      m
@@ -27,17 +28,25 @@ Frames follow :mod:`common.geometry` (``g_co`` maps object coordinates to camera
 body velocities are ``[v; ω]``).
 
 :class:`StateDecoder` validates everything (type, version, session, role, lengths, finiteness,
-physical bounds, sequence order, timestamps) and never raises: a bad message is counted under a
-:class:`Rejection` reason and dropped. Validation runs on Python floats (``math.hypot``) and
-builds one read-only numpy array per message, because decode sits on the 500 Hz control path.
+physical bounds, incarnation, sequence order, timestamps) and never raises: a bad message is
+counted under a :class:`Rejection` reason and dropped. Validation runs on Python floats
+(``math.hypot``) and builds one read-only numpy array per message, because decode sits on the
+500 Hz control path.
 
-This module is pure: it imports numpy and msgpack only.
+Incarnations (schema 2): a restarted process counts ``seq`` from 0 again, while its dead
+predecessor's last states may still be in the link. Every process start draws a new
+incarnation (:func:`new_incarnation`), carries it in every message and in its liveliness
+token's key; the receiver follows the peer's *live* incarnation
+(:meth:`StateDecoder.expect_incarnation`) and drops the others as ``other_incarnation``.
+
+This module is pure: it imports numpy and msgpack only (and ``secrets`` for incarnations).
 """
 
 from __future__ import annotations
 
 import math
 import re
+import secrets
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -49,7 +58,7 @@ import msgpack
 import numpy as np
 from numpy.typing import NDArray
 
-SCHEMA_VERSION: Final = 1
+SCHEMA_VERSION: Final = 2
 
 ROLES: Final = frozenset({"master", "slave"})
 MODES: Final = frozenset({"engaged", "hold", "align"})
@@ -61,7 +70,9 @@ MAX_SEQ: Final = 2**63 - 1  # int64 so that any msgpack implementation can carry
 
 _SID_RE: Final = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _VECTOR_KEYS: Final = ("p", "zeta", "vel", "omega", "f", "tau")
-_REQUIRED_KEYS: Final = frozenset({"v", "sid", "role", "seq", "t", "ts", "mode", *_VECTOR_KEYS})
+_REQUIRED_KEYS: Final = frozenset(
+    {"v", "sid", "role", "seq", "inc", "t", "ts", "mode", *_VECTOR_KEYS}
+)
 _ALLOWED_KEYS: Final = _REQUIRED_KEYS | {"x"}
 _EMPTY_EXTRA: Final[Mapping[str, float | tuple[float, ...]]] = MappingProxyType({})
 _DETAIL_CHARS: Final = 60  # keeps a log line short whatever the peer sent
@@ -99,6 +110,12 @@ class StateMessage:
     tau: Vector
     mode: str = "engaged"
     extra: Extra = field(default_factory=dict)
+    inc: int = 1
+
+
+def new_incarnation() -> int:
+    """A fresh random incarnation id for a process start, in [1, MAX_SEQ]."""
+    return secrets.randbelow(MAX_SEQ) + 1
 
 
 def _encode_vector(name: str, a: Vector) -> list[float]:
@@ -157,6 +174,9 @@ def encode(msg: StateMessage) -> bytes:
     seq = msg.seq
     if not isinstance(seq, int | np.integer) or isinstance(seq, bool) or not 0 <= seq <= MAX_SEQ:
         raise MessageEncodeError(f"seq: {_short(seq)} must be an int in [0, {MAX_SEQ}]")
+    inc = msg.inc
+    if not isinstance(inc, int | np.integer) or isinstance(inc, bool) or not 1 <= inc <= MAX_SEQ:
+        raise MessageEncodeError(f"inc: {_short(inc)} must be an int in [1, {MAX_SEQ}]")
     try:
         t, ts = float(msg.t), float(msg.ts)
     except (TypeError, ValueError) as exc:
@@ -166,6 +186,7 @@ def encode(msg: StateMessage) -> bytes:
         "sid": msg.sid,
         "role": msg.role,
         "seq": int(seq),
+        "inc": int(inc),
         "t": t,
         "ts": ts,
         "p": _encode_vector("p", msg.p),
@@ -188,7 +209,7 @@ class PhysicalBounds:
     position_m: |p| (m). rotation_rad: |zeta| (rad); a rotation vector has |zeta| <= π, so
     4.0 leaves a margin for numerical noise. speed_mps: |vel| (m/s). angular_speed_radps:
     |omega| (rad/s). force_n: |f| (N). torque_nm: |tau| (N m). extra_abs: |value| of every
-    number in ``x``. max_bytes: size of the encoded message (a v1 message is ~250 bytes).
+    number in ``x``. max_bytes: size of the encoded message (a v2 message is ~260 bytes).
     """
 
     position_m: float = 100.0
@@ -242,11 +263,12 @@ class Rejection(StrEnum):
     WRONG_TYPE = "wrong_type"  # includes bool where a number is expected
     WRONG_LENGTH = "wrong_length"  # vector not of 3; x too many entries or a list too long
     NOT_FINITE = "not_finite"  # NaN or ±inf
-    OUT_OF_BOUNDS = "out_of_bounds"  # PhysicalBounds, negative seq/t/ts, malformed sid/x key
+    OUT_OF_BOUNDS = "out_of_bounds"  # PhysicalBounds, negative seq/t/ts, inc < 1, bad sid/x key
     WRONG_SESSION = "wrong_session"
     WRONG_ROLE = "wrong_role"
     BAD_MODE = "bad_mode"
     FUTURE_TIMESTAMP = "future_timestamp"  # t > receiver wall clock + max_future_s
+    OTHER_INCARNATION = "other_incarnation"  # inc is not the live one (or none is alive)
     STALE_SEQ = "stale_seq"  # seq <= last accepted seq (duplicate or reordered)
     UNEXPECTED = "unexpected"  # safety net: an exception none of the checks foresaw
 
@@ -280,9 +302,12 @@ class StateDecoder:
     ``sid`` is our session, ``role`` the role we expect from the sender. ``max_future_s`` (s)
     is how far ahead of the receiver's wall clock the sender's ``t`` may be (clock skew).
 
-    Sequence numbers must increase strictly. A peer that restarts sends ``seq`` from 0 again,
-    which would be dropped as stale forever: the node calls :meth:`reset_sequence` when it sees
-    the peer's liveliness token (``teleop/<sid>/alive/<role>``) come back.
+    Sequence numbers must increase strictly within one sender incarnation. The runtime tells
+    the decoder the peer's live incarnation (from its liveliness token
+    ``teleop/<sid>/alive/<role>/<inc>``) with :meth:`expect_incarnation`, or that no peer
+    process is alive with :meth:`expect_no_peer`; messages of any other incarnation (a dead
+    process's states still in the link) are dropped, and a new incarnation starts the seq
+    filter afresh. Until told either (simulated time), any incarnation passes.
     """
 
     def __init__(
@@ -325,6 +350,9 @@ class StateDecoder:
         self._rejected_total = 0
         self._accepted = 0
         self._last_seq: int | None = None
+        self._expected_inc: int | None = None
+        self._accept_any_inc = True
+        self._peer_dead = False
         self._last_rejection: tuple[Rejection, str] | None = None
 
     @property
@@ -352,9 +380,27 @@ class StateDecoder:
         """Reason and a short human-readable detail of the latest rejection, for a log line."""
         return self._last_rejection
 
-    def reset_sequence(self) -> None:
-        """Forget the last accepted seq, so a restarted peer's seq 0 is accepted again."""
-        self._last_seq = None
+    @property
+    def expected_incarnation(self) -> int | None:
+        """The last live peer incarnation the decoder was told of (None: never told)."""
+        return self._expected_inc
+
+    def expect_incarnation(self, inc: int) -> None:
+        """Accept only messages of incarnation ``inc`` from now on.
+
+        A new incarnation forgets the last accepted seq, so the restarted process's seq 0 is
+        accepted; the same one again (a frozen process whose token came back) keeps it.
+        """
+        if inc != self._expected_inc:
+            self._expected_inc = inc
+            self._last_seq = None
+        self._accept_any_inc = False
+        self._peer_dead = False
+
+    def expect_no_peer(self) -> None:
+        """No peer process is alive: accept nothing until :meth:`expect_incarnation`."""
+        self._accept_any_inc = False
+        self._peer_dead = True
 
     def decode(self, data: object, now_wall_s: float | None = None) -> StateMessage | None:
         """Validate and decode ``data``; return None (and count why) if it is rejected.
@@ -392,7 +438,7 @@ class StateDecoder:
             raise _Rejected(Rejection.TOO_LARGE, f"{size} bytes > {max_bytes}")
         try:
             # Explicit limits: a 5-byte header may claim 2**32 elements; nothing legitimate
-            # in v1 exceeds 16 array items or 16 map entries, so 64 is generous.
+            # in v2 exceeds 16 array items or 16 map entries, so 64 is generous.
             obj = msgpack.unpackb(
                 data,
                 raw=False,
@@ -446,6 +492,11 @@ class StateDecoder:
             raise _Rejected(Rejection.WRONG_TYPE, f"seq: {_short(seq)}")
         if not 0 <= seq <= MAX_SEQ:
             raise _Rejected(Rejection.OUT_OF_BOUNDS, f"seq={seq}")
+        inc = obj["inc"]
+        if type(inc) is not int:
+            raise _Rejected(Rejection.WRONG_TYPE, f"inc: {_short(inc)}")
+        if not 1 <= inc <= MAX_SEQ:
+            raise _Rejected(Rejection.OUT_OF_BOUNDS, f"inc={inc}")
         t = self._time(obj, "t")
         ts = self._time(obj, "ts")
 
@@ -472,6 +523,9 @@ class StateDecoder:
                 Rejection.FUTURE_TIMESTAMP, f"t={t:.3f} is {t - now:.3f} s ahead of the receiver"
             )
         # Order last: a malformed message is reported as malformed even when also stale.
+        if not self._accept_any_inc and (self._peer_dead or inc != self._expected_inc):
+            live = "none" if self._peer_dead else self._expected_inc
+            raise _Rejected(Rejection.OTHER_INCARNATION, f"inc={inc}, live is {live}")
         if self._last_seq is not None and seq <= self._last_seq:
             raise _Rejected(Rejection.STALE_SEQ, f"seq={seq} <= last accepted {self._last_seq}")
 
@@ -479,7 +533,7 @@ class StateDecoder:
         arr = np.array(rows, dtype=np.float64)
         arr.flags.writeable = False
         p, zeta, vel, omega, f, tau = arr
-        return StateMessage(sid, role, seq, t, ts, p, zeta, vel, omega, f, tau, mode, extra)
+        return StateMessage(sid, role, seq, t, ts, p, zeta, vel, omega, f, tau, mode, extra, inc)
 
     @staticmethod
     def _time(obj: dict[str, object], key: str) -> float:

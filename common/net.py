@@ -45,6 +45,8 @@ from typing import Any
 
 import zenoh
 
+from common.messages import new_incarnation
+
 MODES = ("peer", "client", "router")
 PROTOCOLS = ("tcp", "udp", "tls", "quic")
 
@@ -268,11 +270,24 @@ def net_state_key(sid: str, role: str) -> str:
     return f"teleop/{sid}/net/{role}/state"
 
 
-def alive_key(sid: str, role: str) -> str:
-    """Liveliness token key of a node: ``teleop/<sid>/alive/<role>``."""
+def alive_key(sid: str, role: str, incarnation: int) -> str:
+    """Liveliness token key of a process: ``teleop/<sid>/alive/<role>/<incarnation>``.
+
+    The incarnation (see :func:`common.messages.new_incarnation`) tells a restarted process
+    from its dead predecessor, whose last states may still be in the link.
+    """
     _check_chunk("sid", sid)
     _check_chunk("role", role)
-    return f"teleop/{sid}/alive/{role}"
+    if isinstance(incarnation, bool) or not isinstance(incarnation, int) or incarnation < 1:
+        raise NetConfigError(f"incarnation: {incarnation!r} must be an int >= 1")
+    return f"teleop/{sid}/alive/{role}/{incarnation}"
+
+
+def command_key(sid: str, role: str) -> str:
+    """Operator commands to ``role`` (``common.commands``): ``teleop/<sid>/cmd/<role>``."""
+    _check_chunk("sid", sid)
+    _check_chunk("role", role)
+    return f"teleop/{sid}/cmd/{role}"
 
 
 def declare_state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
@@ -309,38 +324,66 @@ def wait_matched(publisher: zenoh.Publisher, timeout_s: float) -> bool:
         listener.undeclare()
 
 
-def declare_alive(session: zenoh.Session, sid: str, role: str) -> zenoh.LivelinessToken:
-    """Declare this node's liveliness token; it vanishes when undeclared or the session dies.
+def put_when_matched(session: zenoh.Session, key: str, payload: bytes, timeout_s: float) -> bool:
+    """Publish one ``payload`` on ``key`` once a subscriber matches; False if none within
+    ``timeout_s`` (s), and then nothing is sent. For one-off messages such as commands."""
+    publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    try:
+        if not wait_matched(publisher, timeout_s):
+            return False
+        publisher.put(payload)
+        return True
+    finally:
+        publisher.undeclare()
 
-    Keep the token referenced: Zenoh undeclares it as soon as it is garbage-collected.
+
+def declare_alive(
+    session: zenoh.Session, sid: str, role: str, incarnation: int | None = None
+) -> zenoh.LivelinessToken:
+    """Declare this process's liveliness token; it vanishes when undeclared or the session dies.
+
+    ``incarnation`` is the one this process stamps its messages with; None draws a fresh one
+    (for processes whose messages carry none, such as the link). Keep the token referenced:
+    Zenoh undeclares it as soon as it is garbage-collected.
     """
-    return session.liveliness().declare_token(alive_key(sid, role))
+    inc = new_incarnation() if incarnation is None else incarnation
+    return session.liveliness().declare_token(alive_key(sid, role, inc))
 
 
 class LivelinessWatch:
-    """Which roles of session ``sid`` currently hold a liveliness token.
+    """Which roles (and which incarnations of them) of session ``sid`` hold a liveliness token.
 
     Zenoh reports one PUT when the first token of a key appears and one DELETE when the last
-    goes (closed session, undeclared token, or lease expiry), so a set of roles is exact.
+    goes (closed session, undeclared token, or lease expiry). Keys are per incarnation, so a
+    restarted process (new token) and its dead predecessor (token gone) are told apart; a
+    frozen process whose lease expired comes back with its old incarnation. Keys that are not
+    ``<role>/<int >= 1>`` are ignored.
     """
 
     def __init__(self, session: zenoh.Session, sid: str, history: bool = True) -> None:
         _check_chunk("sid", sid)
         self._prefix = f"teleop/{sid}/alive/"
-        self._alive: set[str] = set()
+        # role -> incarnations in the order their tokens appeared (dicts keep insertion order)
+        self._alive: dict[str, dict[int, None]] = {}
         self._changed = threading.Condition()
         self._closed = False
         self._subscriber = session.liveliness().declare_subscriber(
-            self._prefix + "*", self._on_sample, history=history
+            self._prefix + "*/*", self._on_sample, history=history
         )
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        role = str(sample.key_expr)[len(self._prefix) :]
+        role, _, inc_text = str(sample.key_expr)[len(self._prefix) :].partition("/")
+        if not inc_text.isdigit() or int(inc_text) < 1:
+            return
+        inc = int(inc_text)
         with self._changed:
             if sample.kind == zenoh.SampleKind.PUT:
-                self._alive.add(role)
+                self._alive.setdefault(role, {})[inc] = None
             else:
-                self._alive.discard(role)
+                incs = self._alive.get(role, {})
+                incs.pop(inc, None)
+                if not incs:
+                    self._alive.pop(role, None)
             self._changed.notify_all()
 
     def alive(self) -> set[str]:
@@ -348,17 +391,23 @@ class LivelinessWatch:
         with self._changed:
             return set(self._alive)
 
+    def live_incarnation(self, role: str) -> int | None:
+        """The incarnation of ``role`` whose token appeared last among those alive, or None."""
+        with self._changed:
+            incs = self._alive.get(role)
+            return next(reversed(incs)) if incs else None
+
     def wait_for(self, roles: Iterable[str], timeout_s: float) -> bool:
         """Wait until every role in ``roles`` is alive; False if ``timeout_s`` (s) passes first."""
         wanted = set(roles)
         with self._changed:
-            return self._changed.wait_for(lambda: wanted <= self._alive, timeout_s)
+            return self._changed.wait_for(lambda: wanted <= self._alive.keys(), timeout_s)
 
     def wait_gone(self, roles: Iterable[str], timeout_s: float) -> bool:
         """Wait until no role in ``roles`` is alive; False if ``timeout_s`` (s) passes first."""
         unwanted = set(roles)
         with self._changed:
-            return self._changed.wait_for(lambda: not unwanted & self._alive, timeout_s)
+            return self._changed.wait_for(lambda: not unwanted & self._alive.keys(), timeout_s)
 
     def close(self) -> None:
         """Undeclare the subscriber (idempotent; call from a loop, not from a callback)."""

@@ -163,6 +163,9 @@ class TeleopNode:
         self.peer: StateMessage | None = None
         self.peer_received_wall_s = math.nan
         self._seq = 0
+        # which process start this is, in every message; the real-time runtime sets a random
+        # one per process (see common.messages), simulated time keeps 1
+        self.incarnation = 1
         self._next_frame_s = 0.0
         self._next_row_s = 0.0
         self._feature_count = 0
@@ -264,6 +267,7 @@ class TeleopNode:
             tau=external.torque,
             mode=self.supervisor.mode,
             extra=self.controller.outgoing(),
+            inc=self.incarnation,
         )
         self._seq += 1
         self.counters.sent += 1
@@ -366,7 +370,11 @@ def build_node(
     wall_clock: Callable[[], float],
     telemetry: TelemetrySink | None = None,
 ) -> TeleopNode:
-    """A node with its PyBullet quadrotor world and its camera (analytic or rendered)."""
+    """A node with its PyBullet quadrotor world and its camera (analytic or rendered).
+
+    A rendered camera with ``[camera] worker`` renders in its own process, one frame late
+    (see :mod:`common.sim.camera_worker`); the node's ``close()`` stops that process.
+    """
     # imported here so that the pure modules above never pull in pybullet or cv2
     from common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
 
@@ -376,27 +384,36 @@ def build_node(
     )
     rng = np.random.default_rng([scenario.run.seed, ROLE_SEED_OFFSET[role]])
     features: FeatureSource
+    node_world: RobotWorld
     if cam.mode == "rendered":
         from common.sim.rendered_camera import RenderedCameraSpec, RenderedFeatureSource
         from common.vision.markers import corner_points
 
         layout = marker_layout(scenario)
-        world = QuadrotorWorld(spec, corner_points(layout), initial_pose(scenario, role))
-        features = RenderedFeatureSource(
-            world,
-            layout,
-            RenderedCameraSpec(
-                width=cam.width,
-                height=cam.height,
-                vertical_fov_deg=cam.vertical_fov_deg,
-                noise_px=cam.noise_px,
-                image_noise_std=cam.image_noise_std,
-                distortion=cam.distortion,
-                calibration_error_focal=cam.calibration_error_focal,
-                calibration_error_principal_px=cam.calibration_error_principal_px,
-            ),
-            rng,
+        g0 = initial_pose(scenario, role)
+        render_spec = RenderedCameraSpec(
+            width=cam.width,
+            height=cam.height,
+            vertical_fov_deg=cam.vertical_fov_deg,
+            noise_px=cam.noise_px,
+            image_noise_std=cam.image_noise_std,
+            distortion=cam.distortion,
+            calibration_error_focal=cam.calibration_error_focal,
+            calibration_error_principal_px=cam.calibration_error_principal_px,
         )
+        world = QuadrotorWorld(spec, corner_points(layout), g0)
+        node_world = world
+        if cam.worker:
+            from common.sim.camera_worker import WorkerFeatureSource, WorldWithCamera
+
+            try:
+                worker = WorkerFeatureSource(layout, render_spec, rng, g0, name=f"{role} camera")
+            except BaseException:
+                world.close()
+                raise
+            features, node_world = worker, WorldWithCamera(world, worker)
+        else:
+            features = RenderedFeatureSource(world, layout, render_spec, rng)
     else:
         from common.sim.features import AnalyticFeatureSource
 
@@ -412,7 +429,14 @@ def build_node(
                 cam.calibration_error_focal, cam.calibration_error_principal_px
             ),
         )
-    return TeleopNode(role, sid, scenario, world, features, external, wall_clock, telemetry)
+        node_world = world
+    try:
+        return TeleopNode(
+            role, sid, scenario, node_world, features, external, wall_clock, telemetry
+        )
+    except BaseException:
+        node_world.close()  # a camera worker must not outlive a node that failed to build
+        raise
 
 
 def marker_layout(scenario: Scenario) -> Any:

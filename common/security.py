@@ -60,6 +60,8 @@ from typing import Any
 
 IDENTITIES = ("master", "slave", "link", "observer")
 NODE_PEERS = {"master": "slave", "slave": "master"}
+# Operator commands (``teleop engage``) come from the operator's side only.
+COMMANDERS = frozenset({"master"})
 DEFAULT_LISTEN = {False: "tcp/0.0.0.0:7447", True: "tls/0.0.0.0:7447"}
 DEFAULT_HOSTS = ("localhost", "127.0.0.1")
 WILDCARD_HOSTS = ("0.0.0.0", "[::]")
@@ -218,16 +220,18 @@ def identity_grants(sid: str, identity: str) -> tuple[Grant, ...]:
     if identity in NODE_PEERS:
         peer = NODE_PEERS[identity]
         peer_keys = (f"{p}/net/{peer}/**", f"{p}/{peer}/**")  # via the link, or --direct
+        own_commands = f"{p}/cmd/{identity}"
+        publish: tuple[str, ...] = (f"{p}/{identity}/**", f"{p}/status/{identity}")
+        if identity in COMMANDERS:
+            publish = (*publish, f"{p}/cmd/**")
         return (
-            Grant(
-                "publish", ("put",), ("ingress",), (f"{p}/{identity}/**", f"{p}/status/{identity}")
-            ),
+            Grant("publish", ("put",), ("ingress",), publish),
             matched,
-            Grant("subscribe", ("declare_subscriber",), ("ingress",), peer_keys),
-            Grant("receive", ("put",), ("egress",), peer_keys),
-            Grant("token", ("liveliness_token",), ("ingress",), (f"{p}/alive/{identity}",)),
-            Grant("watch", ("declare_liveliness_subscriber",), ("ingress",), (f"{p}/alive/*",)),
-            Grant("see-tokens", ("liveliness_token",), ("egress",), (f"{p}/alive/*",)),
+            Grant("subscribe", ("declare_subscriber",), ("ingress",), (*peer_keys, own_commands)),
+            Grant("receive", ("put",), ("egress",), (*peer_keys, own_commands)),
+            Grant("token", ("liveliness_token",), ("ingress",), (f"{p}/alive/{identity}/*",)),
+            Grant("watch", ("declare_liveliness_subscriber",), ("ingress",), (f"{p}/alive/*/*",)),
+            Grant("see-tokens", ("liveliness_token",), ("egress",), (f"{p}/alive/*/*",)),
         )
     if identity == "link":
         states = (f"{p}/master/state", f"{p}/slave/state")
@@ -236,7 +240,7 @@ def identity_grants(sid: str, identity: str) -> tuple[Grant, ...]:
             Grant("receive", ("put",), ("egress",), states),
             Grant("publish", ("put",), ("ingress",), (f"{p}/net/**",)),
             matched,
-            Grant("token", ("liveliness_token",), ("ingress",), (f"{p}/alive/link",)),
+            Grant("token", ("liveliness_token",), ("ingress",), (f"{p}/alive/link/*",)),
         )
     if identity == "observer":
         return (

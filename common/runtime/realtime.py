@@ -1,8 +1,9 @@
 """Real-time runtime: one node (master or slave) as its own OS process over Zenoh.
 
-Lifecycle: open the session, declare the publisher, the peer mailbox and the liveliness
-token ``teleop/<sid>/alive/<role>``; wait (with a deadline) for the peer's token, and for the
-link's when the link is emulated; engage; run ``tick`` paced by a deadline-based
+Lifecycle: draw this process's incarnation, open the session, declare the publisher, the
+peer and command mailboxes and the liveliness token ``teleop/<sid>/alive/<role>/<inc>``;
+wait (with a deadline) for the peer's token, and for the link's when the link is emulated;
+engage; run ``tick`` paced by a deadline-based
 :class:`RateLoop` until the scenario's duration or SIGINT/SIGTERM; shut down cleanly
 (telemetry closed, token undeclared, session closed) and write a node report
 ``telemetry/<role>.json`` with loop, message and delay statistics.
@@ -15,6 +16,12 @@ Every message carries the sender's wall time (``time.time()``), so the one-way d
 accepted message is measured at the receiver (same host, or hosts synchronised by NTP/PTP).
 Twice a second a node publishes a small JSON status on ``teleop/<sid>/status/<role>`` for the
 launcher's progress line.
+
+The peer's liveliness is read at 50 Hz: its token's incarnation is the only one whose
+messages the decoder accepts (a restarted peer is followed at once, its dead predecessor's
+states still in the link are dropped), and a missing token holds the node. Operator commands
+(``teleop engage``) arrive on ``teleop/<sid>/cmd/<role>``. Dropped messages and commands are
+logged on stderr (the node's log) at most once a second.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ import ctypes
 import json
 import math
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -34,11 +42,14 @@ from typing import Any
 
 import numpy as np
 
+from common.commands import RateLimitedLog, decode_command
 from common.config import Scenario
+from common.messages import new_incarnation
 from common.net import (
     LivelinessWatch,
     Mailbox,
     NetConfig,
+    command_key,
     declare_alive,
     declare_state_publisher,
     net_state_key,
@@ -131,17 +142,24 @@ def run_node_process(
         header={"role": role, "scenario": scenario.name, "runtime": "realtime", "sid": sid},
     )
     node: TeleopNode | None = None
+    incarnation = new_incarnation()
+    report["incarnation"] = incarnation
     try:
         with ExitStack() as stack:
             session = open_session(opts.net, round_trip)
             stack.callback(session.close)
-            publisher = declare_state_publisher(session, state_key(sid, role))
-            status_pub = session.declare_publisher(status_key(sid, role))
             peer_key = net_state_key(sid, peer_role) if opts.via_link else state_key(sid, peer_role)
-            mailbox = stack.enter_context(Mailbox(session, peer_key, clock=time.time))
-            token = declare_alive(session, sid, role)
+            io = _NodeIo(
+                publisher=declare_state_publisher(session, state_key(sid, role)),
+                status_pub=session.declare_publisher(status_key(sid, role)),
+                mailbox=stack.enter_context(Mailbox(session, peer_key, clock=time.time)),
+                commands=stack.enter_context(Mailbox(session, command_key(sid, role), 16)),
+                watch=stack.enter_context(LivelinessWatch(session, sid)),
+                writer=writer,
+            )
+            token = declare_alive(session, sid, role, incarnation)
             stack.callback(token.undeclare)
-            watch = stack.enter_context(LivelinessWatch(session, sid))
+            watch = io.watch
             needed = {peer_role, "link"} if opts.via_link else {peer_role}
             writer.event("waiting", wall=time.time(), needed=sorted(needed))
             if not _wait_for_roles(watch, needed, opts.peer_wait_s, stop):
@@ -153,13 +171,12 @@ def run_node_process(
                     f"no peer: {', '.join(missing)} not alive after {opts.peer_wait_s} s"
                 )
                 return EXIT_NO_PEER
-            mailbox.drain()  # anything that arrived before engagement is stale
+            io.mailbox.drain()  # anything that arrived before engagement is stale
             node = build(role, scenario, sid, time.time, writer.write)
+            node.incarnation = incarnation
             stack.callback(node.close)
-            writer.event("engaged", wall=time.time(), t=0.0)
-            status, reason = _loop(
-                scenario, node, mailbox, publisher, status_pub, stop, opts, report, watch
-            )
+            writer.event("engaged", wall=time.time(), t=0.0, incarnation=incarnation)
+            status, reason = _loop(scenario, node, io, stop, opts, report)
             report["exit"] = reason
             writer.event("finished", wall=time.time(), t=node.t_s, reason=reason)
             return status
@@ -189,16 +206,64 @@ def _wait_for_roles(
     return False
 
 
+@dataclass
+class _NodeIo:
+    """What a node process talks to: its publishers, mailboxes, liveliness watch, telemetry."""
+
+    publisher: Any
+    status_pub: Any
+    mailbox: Mailbox
+    commands: Mailbox
+    watch: LivelinessWatch
+    writer: TelemetryWriter
+    rejection_log: RateLimitedLog = field(default_factory=lambda: RateLimitedLog("messages"))
+    command_log: RateLimitedLog = field(default_factory=lambda: RateLimitedLog("commands"))
+    bad_commands: dict[str, int] = field(default_factory=dict)
+    engage_requests: int = 0
+
+
+def _follow_peer(node: TeleopNode, watch: LivelinessWatch) -> None:
+    """Peer alive iff it holds a token; accept only the incarnation that token names."""
+    inc = watch.live_incarnation(node.peer_role)
+    if inc is None:
+        node.decoder.expect_no_peer()  # a dead process's states still in the link are dropped
+    else:
+        node.decoder.expect_incarnation(inc)  # a new one restarts the seq filter
+    node.peer_alive = inc is not None
+
+
+def _handle_commands(node: TeleopNode, io: _NodeIo) -> None:
+    for payload, _ in io.commands.drain():
+        name, reason, detail = decode_command(payload)
+        if name is None:
+            io.bad_commands[reason] = io.bad_commands.get(reason, 0) + 1
+            line = io.command_log.line(time.monotonic(), io.bad_commands, f"{reason}: {detail}")
+            if line is not None:
+                print(f"teleop {node.role}: {line}", file=sys.stderr, flush=True)
+            continue
+        io.engage_requests += 1
+        io.writer.event(
+            "command", wall=time.time(), t=node.t_s, cmd=name, mode=node.supervisor.mode
+        )
+        node.supervisor.request_engage()
+
+
+def _log_rejections(node: TeleopNode, io: _NodeIo) -> None:
+    last = node.decoder.last_rejection
+    if last is None:
+        return
+    line = io.rejection_log.line(time.monotonic(), node.decoder.rejections, f"{last[0]}: {last[1]}")
+    if line is not None:
+        print(f"teleop {node.role}: {line}", file=sys.stderr, flush=True)
+
+
 def _loop(
     scenario: Scenario,
     node: TeleopNode,
-    mailbox: Mailbox,
-    publisher: Any,
-    status_pub: Any,
+    io: _NodeIo,
     stop: StopFlag,
     opts: NodeProcessOptions,
     report: dict[str, Any],
-    watch: LivelinessWatch,
 ) -> tuple[int, str]:
     duration = scenario.run.duration_s
     rate = RateLoop(1.0 / scenario.run.control_hz)
@@ -207,30 +272,30 @@ def _loop(
     status_period = 1.0 / opts.status_hz
     next_status = time.monotonic()
     report["rate"] = rate
-    peer_role = node.peer_role
+    report["io"] = io
+    _follow_peer(node, io.watch)
     tick = 0
     while True:
         tick += 1
         if tick % 10 == 0:  # liveliness at 50 Hz: a dead peer holds the slave at once
-            alive = peer_role in watch.alive()
-            if alive and not node.peer_alive:
-                node.decoder.reset_sequence()  # a restarted peer counts seq from 0 again
-            node.peer_alive = alive
+            _follow_peer(node, io.watch)
+            _handle_commands(node, io)
+            _log_rejections(node, io)
         if stop.is_set():
             return EXIT_OK, f"stopped by {stop.signal_name or 'request'}"
         if node.t_s >= duration - 1e-9:
             return EXIT_OK, "completed"
-        for payload, received_wall in mailbox.drain():
+        for payload, received_wall in io.mailbox.drain():
             msg = node.deliver(payload, received_wall)
             if msg is not None:
                 delays.append(received_wall - msg.t)
-        publisher.put(node.tick())
+        io.publisher.put(node.tick())
         if not node.verdict.stable:
             return EXIT_UNSTABLE, f"unstable: {node.verdict.reason} at t={node.verdict.t_s:.2f} s"
         now = time.monotonic()
         if now >= next_status:
             next_status = now + status_period
-            status_pub.put(json.dumps(_status(node, delays)).encode())
+            io.status_pub.put(json.dumps(_status(node, delays)).encode())
         rate.wait()
 
 
@@ -258,6 +323,7 @@ def _node_report(node: TeleopNode) -> dict[str, Any]:
         "link_losses": node.supervisor.losses,
         "warnings": node.warnings,
         "final_mode": node.supervisor.mode,
+        "peer_incarnation": node.decoder.expected_incarnation,
     }
 
 
@@ -265,6 +331,10 @@ def _write_json(path: Path, report: dict[str, Any]) -> None:
     from common.summary import to_json_ready
 
     out = dict(report)
+    io = out.pop("io", None)
+    if io is not None:
+        out["engage_requests"] = io.engage_requests
+        out["bad_commands"] = io.bad_commands
     delays = out.pop("delays_s", [])
     out["peer_delay_ms"] = _delay_stats_ms(delays)
     rate = out.pop("rate", None)

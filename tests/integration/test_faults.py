@@ -174,7 +174,7 @@ FAULTS = [
     Fault("kill_link", kill_and_restart("link", 0.0), PEER_TIMEOUT_S),
     # The master's liveliness token goes with its sockets (staleness would take m2s longer).
     # Down for 1 s, longer than m2s, so its last states are all in when it comes back (a
-    # restart within m2s: the xfail test below).
+    # restart within m2s: the test below).
     Fault("kill_master", kill_and_restart("master", 1.0), PEER_TIMEOUT_S),
     # Nothing crosses the proxy from the blackhole on (bytes in flight are held).
     Fault("tcp_partition", partition, PEER_TIMEOUT_S, topology="proxy"),
@@ -253,14 +253,19 @@ def test_slave_holds_during_a_fault_and_reengages_after(fault: Fault, node_rig: 
     assert drift <= HOLD_DRIFT_M, figures
     # Holds after the first one are the shared machine stalling a loop or the link for more
     # than the peer timeout (seen: 0.37-0.55 s stalls of every process at once), or, after
-    # the master's restart, the dead master's last states still in the link (see the xfail
-    # below); each ends in align -> engaged too, which the last two modes show.
+    # the master's restart, the dead master's last states still in the link (dropped as
+    # another incarnation, see the test below); each ends in align -> engaged too, which the
+    # last two modes show.
     assert modes[-2:] == ["align", "engaged"], figures
     assert t_align < t_engaged, figures  # an align after the fault ended led to engaged
     for name, f in max_force.items():
         assert f <= limits[name] * (1 + 1e-9), (name, figures)
     assert report["final_mode"] == "engaged", report
-    assert report["rejections"] == {}, figures  # the genuine stream lost nothing
+    # Nothing of the genuine stream was dropped as malformed, stale or forged. What arrives
+    # while the master holds no token is dropped as another incarnation by design: after a
+    # kill its last states in the link; in a partition the states that cross the healed
+    # link before the token is declared again on it (seen: 8).
+    assert set(report["rejections"]) <= {"other_incarnation"}, figures
     if fault.name == "kill_master":
         # seq restarted at 0 and was accepted at once: align one m2s delay after the new
         # master engaged (then the ramp, which a stall may interrupt)
@@ -271,14 +276,6 @@ def test_slave_holds_during_a_fault_and_reengages_after(fault: Fault, node_rig: 
 
 @pytest.mark.integration
 @pytest.mark.timeout(120)
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: the slave resets its seq filter (StateDecoder.reset_sequence) when the "
-    "master's liveliness token comes back, but the link still delivers the dead master's last "
-    "m2s seconds of states after that: the slave re-engages on them, their old seq re-arms the "
-    "filter, and the new master (seq from 0) is rejected as stale_seq until its seq passes "
-    "the old one, i.e. for as long as the dead master had run",
-)
 def test_a_master_restarted_within_the_link_delay_is_accepted_at_once(
     node_rig: RigFactory,
 ) -> None:
@@ -326,5 +323,54 @@ def test_a_master_restarted_within_the_link_delay_is_accepted_at_once(
         "rejections": rig.report("slave")["rejections"],
     }
     print(f"\n[restart within m2s] {json.dumps(figures)}")
+    # The dead master's states still in the link were dropped as another incarnation (the
+    # new token names the new one), and none of the new master's was dropped as stale.
+    assert figures["rejections"].get("other_incarnation", 0) > 0, figures
     assert figures["rejections"].get("stale_seq", 0) == 0, figures
     assert figures["not_engaged_after_settling"] == 0, figures
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(150)
+def test_without_auto_reengage_the_slave_waits_for_the_operators_engage(
+    node_rig: RigFactory,
+) -> None:
+    rig = node_rig((*SCENARIO_ARGS, "--set", "safety.auto_reengage=false"), "relay", ROLE_ARGS)
+    rig.start_all()
+    # at start the nodes ramp up from align on their own: only a *loss* needs the operator
+    rig.wait_engaged(ENGAGED_BEFORE_FAULT_S, STARTUP_S)
+    t_fault, t_end = kill_and_restart("link", 0.0)(rig)
+
+    def slave_seen_past(wall_s: float) -> bool:
+        rig.assert_running("master", "slave", "link")
+        log = rig.log("slave")
+        return log is not None and log.n_rows > 0 and log.columns["wall"][-1] >= wall_s
+
+    # Fresh master states arrive again one m2s after the new link is up; the slave must
+    # still hold well after that (4 s also covers the link's startup on a loaded machine).
+    wait_until(lambda: slave_seen_past(t_end + 4.0), RECOVERY_S, "the slave's telemetry")
+    slave = rig.log("slave")
+    assert slave is not None
+    mode, wall = slave.columns["mode"], slave.columns["wall"]
+    held = wall > t_fault + PEER_TIMEOUT_S + DETECT_MARGIN_S
+    assert (mode[held] == "hold").all(), transitions(slave)
+    received = slave.columns["peer_delay_s"][wall > t_end + 3.0]
+    assert np.all(np.abs(received - M2S_S) < 0.2), "the new link did not deliver"
+
+    t_engage = time.time()
+    # both nodes lost the link and both wait (the master's force feedback stays faded out)
+    connect = ("--connect", rig.endpoint("slave"), "--connect", rig.endpoint("master"))
+    sent = rig.cli.run("engage", "--sid", rig.sid, *connect, timeout_s=30.0)
+    assert sent.wait(1.0) == 0, sent.stderr()
+    rig.wait_engaged(ENGAGED_AFTER_RECOVERY_S, RECOVERY_S, after=t_engage)
+    rig.stop_all()
+    slave = rig.log("slave")
+    assert slave is not None
+    after = [m for m, t in transitions(slave) if t > t_engage]
+    assert after[:2] == ["align", "engaged"], after
+    for role in ("master", "slave"):
+        log = rig.log(role)
+        assert log is not None
+        assert [e["cmd"] for e in log.events if e["name"] == "command"] == ["engage"], role
+        assert rig.report(role)["engage_requests"] == 1, role
+    assert float(norms(slave, "f_ctrl").max()) <= SLAVE_MAX_FORCE_N * (1 + 1e-9)

@@ -207,8 +207,8 @@ def test_a_subscriber_gets_nothing_outside_its_grants(secure: SecureNet) -> None
 
 def test_only_the_owner_can_declare_its_liveliness_token(secure: SecureNet) -> None:
     master, observer, link = secure.open("master"), secure.open("observer"), secure.open("link")
-    fake = observer.liveliness().declare_token(alive_key(SID, "slave"))
-    fake_by_link = link.liveliness().declare_token(alive_key(SID, "slave"))
+    fake = observer.liveliness().declare_token(alive_key(SID, "slave", 5))
+    fake_by_link = link.liveliness().declare_token(alive_key(SID, "slave", 5))
     with LivelinessWatch(master, SID) as watch:
         real = declare_alive(link, SID, "link")
         assert watch.wait_for({"link"}, ARRIVE_S)
@@ -223,7 +223,7 @@ def test_only_the_owner_can_declare_its_liveliness_token(secure: SecureNet) -> N
 
 def test_the_observer_reads_liveliness_the_link_does_not(secure: SecureNet) -> None:
     master = secure.open("master")
-    token = declare_alive(master, SID, "master")
+    token = declare_alive(master, SID, "master", 77)
     observer, link = secure.open("observer"), secure.open("link")
     with LivelinessWatch(observer, SID) as watch:
         assert watch.wait_for({"master"}, ARRIVE_S)
@@ -232,8 +232,9 @@ def test_the_observer_reads_liveliness_the_link_does_not(secure: SecureNet) -> N
     # A fresh session: with usrpwd auth on (ACL or not), a liveliness get on a session that
     # has had a liveliness subscriber returned nothing in about 1 of 3 tries (zenoh 1.10).
     asker = secure.open("observer")
-    replies = asker.liveliness().get(f"teleop/{SID}/alive/*", timeout=ARRIVE_S)
-    assert [str(r.ok.key_expr) for r in replies if r.ok is not None] == [alive_key(SID, "master")]
+    replies = asker.liveliness().get(f"teleop/{SID}/alive/**", timeout=ARRIVE_S)
+    keys = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+    assert keys == [alive_key(SID, "master", 77)]
     token.undeclare()
 
 

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from common.messages import (
     MAX_EXTRA_ENTRIES,
     MAX_EXTRA_LIST_LEN,
+    MAX_SEQ,
     SCHEMA_VERSION,
     MessageConfigError,
     MessageEncodeError,
@@ -27,12 +28,13 @@ from common.messages import (
     StateDecoder,
     StateMessage,
     encode,
+    new_incarnation,
 )
 
 SID = "run-42_a"
 NOW = 1.7e9  # receiver wall clock used throughout (s)
 VECTOR_KEYS = ("p", "zeta", "vel", "omega", "f", "tau")
-NUMERIC_KEYS = ("seq", "t", "ts")
+NUMERIC_KEYS = ("seq", "inc", "t", "ts")
 STRING_KEYS = ("sid", "role", "mode")
 
 
@@ -57,7 +59,7 @@ def make_message(seq: Any = 0, **changes: Any) -> StateMessage:
 
 
 def wire(**changes: Any) -> dict[str, Any]:
-    """A valid v1 wire map (seq 0); keyword arguments replace (or, set to DROP, remove) keys."""
+    """A valid v2 wire map (seq 0); keyword arguments replace (or, set to DROP, remove) keys."""
     out: dict[str, Any] = msgpack.unpackb(encode(make_message()))
     for key, value in changes.items():
         if value is DROP:
@@ -173,9 +175,9 @@ def test_accepts_bytearray_memoryview_and_integer_numbers() -> None:
 
 def test_wire_keys_are_the_documented_schema() -> None:
     keys = set(msgpack.unpackb(encode(make_message(extra={"a": 1.0}))))
-    assert keys == {"v", "sid", "role", "seq", "t", "ts", *VECTOR_KEYS, "mode", "x"}
+    assert keys == {"v", "sid", "role", "seq", "inc", "t", "ts", *VECTOR_KEYS, "mode", "x"}
     assert "x" not in msgpack.unpackb(encode(make_message()))
-    assert msgpack.unpackb(encode(make_message()))["v"] == SCHEMA_VERSION == 1
+    assert msgpack.unpackb(encode(make_message()))["v"] == SCHEMA_VERSION == 2
 
 
 # ---------------------------------------------------------- one test per reason
@@ -202,6 +204,11 @@ def _stale(dec: StateDecoder) -> object:
     return encode(make_message(seq=5))
 
 
+def _other_incarnation(dec: StateDecoder) -> object:
+    dec.expect_incarnation(2)
+    return encode(make_message(seq=6, inc=1))
+
+
 CASES: dict[str, Case] = {
     "str": Case(Rejection.NOT_BYTES, lambda d: "hello"),
     "none": Case(Rejection.NOT_BYTES, lambda d: None),
@@ -222,7 +229,8 @@ CASES: dict[str, Case] = {
     "bad_utf8": Case(Rejection.NOT_MSGPACK, lambda d: b"\xa2\xff\xfe"),
     "list": Case(Rejection.NOT_A_MAP, lambda d: pack([1, 2, 3])),
     "nil": Case(Rejection.NOT_A_MAP, lambda d: pack(None)),
-    "version_2": Case(Rejection.UNKNOWN_VERSION, lambda d: pack(wire(v=2))),
+    "version_1": Case(Rejection.UNKNOWN_VERSION, lambda d: pack(wire(v=1))),
+    "version_3": Case(Rejection.UNKNOWN_VERSION, lambda d: pack(wire(v=3))),
     "version_0": Case(Rejection.UNKNOWN_VERSION, lambda d: pack(wire(v=0))),
     "no_version": Case(Rejection.MISSING_FIELD, lambda d: pack(wire(v=DROP))),
     "no_tau": Case(Rejection.MISSING_FIELD, lambda d: pack(wire(tau=DROP))),
@@ -266,6 +274,9 @@ CASES: dict[str, Case] = {
     "p_huge_int": Case(Rejection.OUT_OF_BOUNDS, lambda d: pack(wire(p=[2**64 - 1, 0, 0]))),
     "seq_negative": Case(Rejection.OUT_OF_BOUNDS, lambda d: pack(wire(seq=-1))),
     "seq_uint64": Case(Rejection.OUT_OF_BOUNDS, lambda d: pack(wire(seq=2**64 - 1))),
+    "inc_zero": Case(Rejection.OUT_OF_BOUNDS, lambda d: pack(wire(inc=0))),
+    "inc_float": Case(Rejection.WRONG_TYPE, lambda d: pack(wire(inc=1.0))),
+    "no_inc": Case(Rejection.MISSING_FIELD, lambda d: pack(wire(inc=DROP))),
     "t_negative": Case(Rejection.OUT_OF_BOUNDS, lambda d: pack(wire(t=-1.0))),
     "ts_negative": Case(Rejection.OUT_OF_BOUNDS, lambda d: pack(wire(ts=-1e-9))),
     "x_list_big": Case(Rejection.OUT_OF_BOUNDS, lambda d: pack(wire(x={"k": [0.0, 2e6]}))),
@@ -282,6 +293,7 @@ CASES: dict[str, Case] = {
     "mode_case": Case(Rejection.BAD_MODE, lambda d: pack(wire(mode="Engaged"))),
     "future": Case(Rejection.FUTURE_TIMESTAMP, lambda d: pack(wire(t=NOW + 5.001))),
     "duplicate": Case(Rejection.STALE_SEQ, _stale),
+    "dead_incarnation": Case(Rejection.OTHER_INCARNATION, _other_incarnation),
     "hostile_object": Case(Rejection.UNEXPECTED, lambda d: HostileBytes(b"\x80")),
 }
 
@@ -362,15 +374,46 @@ def test_rejected_message_does_not_advance_sequence() -> None:
     assert dec.last_seq == 50
 
 
-def test_reset_sequence_accepts_a_restarted_peer() -> None:
+def test_a_new_incarnation_restarts_the_sequence_and_the_dead_one_is_dropped() -> None:
     dec = decoder()
-    assert dec.decode(encode(make_message(seq=900)), NOW) is not None
-    assert dec.decode(encode(make_message(seq=0)), NOW) is None  # restarted peer
-    dec.reset_sequence()
+    dec.expect_incarnation(7)
+    assert dec.decode(encode(make_message(seq=900, inc=7)), NOW) is not None
+    assert dec.decode(encode(make_message(seq=0, inc=7)), NOW) is None  # stale within inc 7
+    dec.expect_incarnation(8)  # the peer's token now names incarnation 8
     assert dec.last_seq is None
-    assert dec.decode(encode(make_message(seq=0)), NOW) is not None
-    assert dec.decode(encode(make_message(seq=0)), NOW) is None
-    assert (dec.accepted, dec.rejected_total) == (2, 2)
+    # the dead incarnation's last states still in the link: dropped, even with a higher seq
+    assert dec.decode(encode(make_message(seq=901, inc=7)), NOW) is None
+    assert dec.last_rejection is not None
+    assert dec.last_rejection[0] is Rejection.OTHER_INCARNATION
+    assert dec.decode(encode(make_message(seq=0, inc=8)), NOW) is not None  # accepted at once
+    assert dec.decode(encode(make_message(seq=0, inc=8)), NOW) is None
+    dec.expect_no_peer()  # its token went: nothing is accepted, not even incarnation 8
+    assert dec.decode(encode(make_message(seq=1, inc=8)), NOW) is None
+    dec.expect_incarnation(8)  # the same incarnation again (a frozen peer's token came back)
+    assert dec.last_seq == 0  # its seq filter kept
+    assert dec.decode(encode(make_message(seq=0, inc=8)), NOW) is None
+    assert dec.decode(encode(make_message(seq=2, inc=8)), NOW) is not None
+    assert dec.rejections == {"stale_seq": 3, "other_incarnation": 2}
+    assert dec.accepted == 3
+
+
+def test_without_an_expected_incarnation_any_is_accepted() -> None:
+    dec = decoder()
+    assert dec.expected_incarnation is None
+    assert dec.decode(encode(make_message(seq=0, inc=3)), NOW) is not None
+    assert dec.decode(encode(make_message(seq=1, inc=5)), NOW) is not None
+
+
+@pytest.mark.parametrize("inc", [0, -1, 2**63, True, 1.0])
+def test_an_incarnation_outside_its_range_cannot_be_encoded(inc: Any) -> None:
+    with pytest.raises(MessageEncodeError, match="inc"):
+        encode(make_message(inc=inc))
+
+
+def test_new_incarnations_are_valid_and_distinct() -> None:
+    incs = {new_incarnation() for _ in range(100)}
+    assert len(incs) == 100
+    assert all(1 <= i <= MAX_SEQ for i in incs)
 
 
 # -------------------------------------------------------------------- fuzzing
@@ -422,9 +465,9 @@ def test_fuzz_one_field_replaced_never_raises(key: str, value: object) -> None:
     dec = decoder()
     out = dec.decode(pack(wire(**{key: value})), NOW)
     _check_counts(dec, 1)
-    # Only a value of the right kind survives (hypothesis readily finds v=1, seq=0, t=0.0,
+    # Only a value of the right kind survives (hypothesis readily finds v=2, seq=0, t=0.0,
     # or another valid vector such as [0, 0, 0]); an accepted vector is read back exactly.
-    if out is None or key in ("v", "seq", "t", "ts") or value == wire()[key]:
+    if out is None or key in ("v", "seq", "inc", "t", "ts") or value == wire()[key]:
         return
     assert key in ("p", "zeta", "vel", "omega", "f", "tau"), (key, value)
     assert isinstance(value, list | tuple) and len(value) == 3

@@ -16,6 +16,7 @@ from common.net import (
     NetError,
     alive_key,
     build_zenoh_config,
+    command_key,
     free_tcp_port,
     lease_for_round_trip,
     net_state_key,
@@ -114,16 +115,21 @@ def test_lease_rejects_bad_round_trips(bad: float) -> None:
 def test_key_helpers() -> None:
     assert state_key("s1", "master") == "teleop/s1/master/state"
     assert net_state_key("s1", "slave") == "teleop/s1/net/slave/state"
-    assert alive_key("s1", "link") == "teleop/s1/alive/link"
+    assert alive_key("s1", "link", 42) == "teleop/s1/alive/link/42"
+    assert command_key("s1", "slave") == "teleop/s1/cmd/slave"
+    for bad in (0, -3, True, 1.5):
+        with pytest.raises(NetConfigError, match="incarnation"):
+            alive_key("s1", "link", bad)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("bad", ["", "a/b", "*", "a**", "x$y", "q?", "h#", "two words"])
-@pytest.mark.parametrize("helper", [state_key, net_state_key, alive_key])
+@pytest.mark.parametrize("helper", [state_key, net_state_key, command_key, alive_key])
 def test_key_helpers_reject_non_chunks(helper: object, bad: str) -> None:
+    extra = (7,) if helper is alive_key else ()
     with pytest.raises(NetConfigError, match="sid"):
-        helper(bad, "master")  # type: ignore[operator]
+        helper(bad, "master", *extra)  # type: ignore[operator]
     with pytest.raises(NetConfigError, match="role"):
-        helper("s1", bad)  # type: ignore[operator]
+        helper("s1", bad, *extra)  # type: ignore[operator]
 
 
 # --- Zenoh config -----------------------------------------------------------------------------

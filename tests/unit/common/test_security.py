@@ -23,6 +23,7 @@ from common.net import (
     NetConfig,
     alive_key,
     build_zenoh_config,
+    command_key,
     lease_for_round_trip,
     net_state_key,
     state_key,
@@ -53,29 +54,37 @@ needs_openssl = pytest.mark.skipif(not HAS_OPENSSL, reason="the openssl tool is 
 # (message, flow) -> key expressions, per identity: the policy written out by hand.
 EXPECTED_ACL: dict[str, dict[tuple[str, str], set[str]]] = {
     "master": {
-        ("put", "ingress"): {f"{P}/master/**", f"{P}/status/master"},
+        ("put", "ingress"): {f"{P}/master/**", f"{P}/status/master", f"{P}/cmd/**"},
         ("declare_subscriber", "egress"): {f"{P}/**"},
-        ("declare_subscriber", "ingress"): {f"{P}/net/slave/**", f"{P}/slave/**"},
-        ("put", "egress"): {f"{P}/net/slave/**", f"{P}/slave/**"},
-        ("liveliness_token", "ingress"): {f"{P}/alive/master"},
-        ("declare_liveliness_subscriber", "ingress"): {f"{P}/alive/*"},
-        ("liveliness_token", "egress"): {f"{P}/alive/*"},
+        ("declare_subscriber", "ingress"): {
+            f"{P}/net/slave/**",
+            f"{P}/slave/**",
+            f"{P}/cmd/master",
+        },
+        ("put", "egress"): {f"{P}/net/slave/**", f"{P}/slave/**", f"{P}/cmd/master"},
+        ("liveliness_token", "ingress"): {f"{P}/alive/master/*"},
+        ("declare_liveliness_subscriber", "ingress"): {f"{P}/alive/*/*"},
+        ("liveliness_token", "egress"): {f"{P}/alive/*/*"},
     },
     "slave": {
         ("put", "ingress"): {f"{P}/slave/**", f"{P}/status/slave"},
         ("declare_subscriber", "egress"): {f"{P}/**"},
-        ("declare_subscriber", "ingress"): {f"{P}/net/master/**", f"{P}/master/**"},
-        ("put", "egress"): {f"{P}/net/master/**", f"{P}/master/**"},
-        ("liveliness_token", "ingress"): {f"{P}/alive/slave"},
-        ("declare_liveliness_subscriber", "ingress"): {f"{P}/alive/*"},
-        ("liveliness_token", "egress"): {f"{P}/alive/*"},
+        ("declare_subscriber", "ingress"): {
+            f"{P}/net/master/**",
+            f"{P}/master/**",
+            f"{P}/cmd/slave",
+        },
+        ("put", "egress"): {f"{P}/net/master/**", f"{P}/master/**", f"{P}/cmd/slave"},
+        ("liveliness_token", "ingress"): {f"{P}/alive/slave/*"},
+        ("declare_liveliness_subscriber", "ingress"): {f"{P}/alive/*/*"},
+        ("liveliness_token", "egress"): {f"{P}/alive/*/*"},
     },
     "link": {
         ("declare_subscriber", "ingress"): {f"{P}/master/state", f"{P}/slave/state"},
         ("put", "egress"): {f"{P}/master/state", f"{P}/slave/state"},
         ("put", "ingress"): {f"{P}/net/**"},
         ("declare_subscriber", "egress"): {f"{P}/**"},
-        ("liveliness_token", "ingress"): {f"{P}/alive/link"},
+        ("liveliness_token", "ingress"): {f"{P}/alive/link/*"},
     },
     "observer": {
         ("declare_subscriber", "ingress"): {f"{P}/**"},
@@ -263,14 +272,19 @@ def test_acl_grants_cover_the_keys_the_nodes_use_and_no_others() -> None:
         assert not includes(grants[("put", "ingress")], net_state_key(SID, role))
         assert includes(grants[("declare_subscriber", "ingress")], net_state_key(SID, peer))
         assert includes(grants[("declare_subscriber", "ingress")], state_key(SID, peer))
-        assert includes(grants[("liveliness_token", "ingress")], alive_key(SID, role))
-        assert not includes(grants[("liveliness_token", "ingress")], alive_key(SID, peer))
+        assert includes(grants[("liveliness_token", "ingress")], alive_key(SID, role, 12345))
+        assert not includes(grants[("liveliness_token", "ingress")], alive_key(SID, peer, 12345))
+        assert includes(grants[("declare_subscriber", "ingress")], command_key(SID, role))
+        assert not includes(grants[("declare_subscriber", "ingress")], command_key(SID, peer))
+        # only the operator's side may command the nodes
+        assert includes(grants[("put", "ingress")], command_key(SID, peer)) == (role == "master")
     link = table["link"]
     for role in ("master", "slave"):
         assert includes(link[("declare_subscriber", "ingress")], state_key(SID, role))
         assert includes(link[("put", "ingress")], net_state_key(SID, role))
         assert not includes(link[("put", "ingress")], state_key(SID, role))
-    assert includes(link[("liveliness_token", "ingress")], alive_key(SID, "link"))
+    assert includes(link[("liveliness_token", "ingress")], alive_key(SID, "link", 9))
+    assert not includes(link[("put", "ingress")], command_key(SID, "slave"))
     observer = table["observer"]
     observer_sends = {message for (message, flow) in observer if flow == "ingress"}
     assert observer_sends == {
