@@ -155,7 +155,11 @@ CATEGORIES: dict[str, tuple[Rejection, int, Factory]] = {
     "length claims of 2^32": (Rejection.NOT_MSGPACK, 400, huge_claim),
     "not a map": (Rejection.NOT_A_MAP, 800, not_a_map),
     "too large": (Rejection.TOO_LARGE, 400, too_large),
-    "unknown version": (Rejection.UNKNOWN_VERSION, 800, pick([{"v": 2}, {"v": 0}, {"v": -1}])),
+    "unknown version": (
+        Rejection.UNKNOWN_VERSION,
+        800,
+        pick([{"v": 1}, {"v": 3}, {"v": 0}, {"v": -1}]),
+    ),
     "missing field": (
         Rejection.MISSING_FIELD,
         800,
@@ -173,6 +177,7 @@ CATEGORIES: dict[str, tuple[Rejection, int, Factory]] = {
                 {"mode": 1},
                 {"seq": 1.5},
                 {"seq": True},
+                {"inc": 2.0},
                 {"t": "now"},
                 {"ts": False},
                 {"p": "up"},
@@ -216,6 +221,7 @@ CATEGORIES: dict[str, tuple[Rejection, int, Factory]] = {
                 {"tau": [0.0, 0.0, -1e7]},
                 {"seq": -1},
                 {"seq": 2**64 - 1},
+                {"inc": 0},
                 {"t": -5.0},
                 {"x": {"k": 1e300}},
             ]
@@ -232,6 +238,8 @@ CATEGORIES: dict[str, tuple[Rejection, int, Factory]] = {
         pick([{"role": "slave"}, {"role": "link"}, {"role": "MASTER"}]),
     ),
     "bad mode": (Rejection.BAD_MODE, 800, pick([{"mode": "panic"}, {"mode": ""}])),
+    # a forged or dead process: valid in every field but not the live incarnation
+    "other incarnation": (Rejection.OTHER_INCARNATION, 800, pick([{"inc": 1}, {"inc": 2**63 - 1}])),
     # future timestamps and replays depend on the run: see hostile_messages
 }
 N_FUTURE = 1000
@@ -432,6 +440,9 @@ def test_slave_rejects_a_flood_of_hostile_messages_and_keeps_tracking(
     assert processed, (report["rejected_total"], len(hostile))
     assert report["rejections"] == dict(expected), (report["rejections"], dict(expected))
     assert report["final_mode"] == "engaged", report
+    # the log says what was dropped, at most once a second (+1: the line right after the flood)
+    dropped_lines = [ln for ln in rig.procs["slave"].stderr_lines() if "dropped" in ln]
+    assert 1 <= len(dropped_lines) <= math.ceil(t_flood_end - t_flood) + 2, dropped_lines
     assert during.sum() > 100 * flood_s * 0.5, figures  # rows kept coming (100 Hz)
     # Every hostile message was rejected (the counts above), so a hold can only be genuine
     # states arriving late: this machine stalls every process for 0.3-0.5 s now and then,
