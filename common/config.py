@@ -187,6 +187,12 @@ class RobotConfig(Section):
     name: ClassVar[str] = "robot"
     mass_kg: float = _num(1e-3, 1e4, "mass of each robot (kg)", 1.0)
     inertia: Vec3 = _num(1e-5, 1e4, "diagonal body inertia (kg m^2)", (1.0, 1.0, 1.0))
+    slave: str = _choice(
+        ("quadrotor", "arm"),
+        "the slave robot: paper A's eye-in-hand quadrotor, or paper B's torque-controlled arm "
+        "(sections [arm], [avoidance], [human])",
+        "quadrotor",
+    )
 
 
 @dataclass(frozen=True)
@@ -214,6 +220,13 @@ class CameraConfig(Section):
         -100.0, 100.0, "principal-point error (du, dv) given to the observer (px)", (0.0, 0.0)
     )
     snapshots: int = _num(0, 16, "rendered: camera frames saved to plots/camera_<role>.png", 4)
+    worker: bool = field(
+        default=True,
+        metadata={
+            "doc": "rendered: render and detect in a camera process beside the control loop "
+            "(frames one period late, like a real camera); false renders inside the tick"
+        },
+    )
 
 
 @dataclass(frozen=True)
@@ -433,6 +446,87 @@ class SafetyConfig(Section):
     )
 
 
+@dataclass(frozen=True)
+class ArmConfig(Section):
+    """Paper B's slave arm (used when ``robot.slave = "arm"``); frames in common.sim.arm."""
+
+    name: ClassVar[str] = "arm"
+    control_hz: float = _num(100.0, 5000.0, "the arm node's control rate (Hz)", 1000.0)
+    camera_hz: float = _num(1.0, 200.0, "eye-to-hand camera and EKF update rate (Hz)", 26.0)
+    estimator: str = _choice(
+        ("fused", "vision"),
+        "object pose EKF with vision + force + joint measurements in contact, or vision only",
+        "fused",
+    )
+    base_position_m: Vec3 = _num(-10.0, 10.0, "arm base position in the world (m)", (0.0,) * 3)
+    surface_position_m: Vec3 = _num(
+        -10.0, 10.0, "surface top-face centre in the world (m)", (0.55, 0.0, 0.20)
+    )
+    surface_rotvec_rad: Vec3 = _num(-4.0, 4.0, "surface orientation (rad)", (0.0,) * 3)
+    surface_stiffness_npm: float = _num(1e2, 1e7, "surface contact stiffness (N/m)", 46000.0)
+    surface_damping_nspm: float = _num(0.0, 1e5, "surface contact damping (N s/m)", 300.0)
+    ft_force_noise_n: float = _num(0.0, 100.0, "F/T force noise std (N)", 0.2)
+    ft_torque_noise_nm: float = _num(0.0, 10.0, "F/T torque noise std (N m)", 0.01)
+    camera_pixel_noise_px: float = _num(0.0, 50.0, "landmark pixel noise std (px)", 0.5)
+    camera_error_translation_m: Vec3 = _num(
+        -1.0, 1.0, "camera pose error told to the EKF: translation in camera axes (m)", (0.0,) * 3
+    )
+    camera_error_rotvec_rad: Vec3 = _num(
+        -1.0, 1.0, "camera pose error told to the EKF: rotation vector (rad)", (0.0,) * 3
+    )
+    camera_error_focal_rel: float = _num(
+        -0.5, 0.5, "relative focal-length error told to the EKF", 0.0
+    )
+    M_p: Vec3 = _num(1e-3, 1e5, "translational impedance mass (kg)", (40.0,) * 3)
+    D_p: Vec3 = _num(1e-3, 1e6, "translational impedance damping (N s/m)", (26.3,) * 3)
+    K_p: Vec3 = _num(
+        0.0, 1e7, "translational impedance stiffness (N/m); 0 when teleoperated", (0.0,) * 3
+    )
+    M_o: Vec3 = _num(1e-4, 1e4, "rotational impedance inertia (kg m^2)", (15.0,) * 3)
+    D_o: Vec3 = _num(1e-4, 1e5, "rotational impedance damping (N m s/rad)", (17.4,) * 3)
+    K_o: Vec3 = _num(0.0, 1e5, "rotational impedance stiffness (N m/rad)", (3.0,) * 3)
+    tool_home_o: Vec3 = _num(
+        -2.0,
+        2.0,
+        "tool tip start point in the object frame (m; z = height above)",
+        (0.0, 0.0, 0.05),
+    )
+    motion_scale: float = _num(
+        0.01, 100.0, "tool displacement per master displacement (position scaling)", 1.0
+    )
+
+
+@dataclass(frozen=True)
+class AvoidanceConfig(Section):
+    """Skeleton collision avoidance on the slave arm (paper B, Section 2.1)."""
+
+    name: ClassVar[str] = "avoidance"
+    enabled: bool = field(default=False, metadata={"doc": "repel the arm from the tracked human"})
+    d_ref_m: float = _num(0.01, 5.0, "protective distance d_ref (m)", 0.25)
+    gain_per_s: float = _num(0.0, 100.0, "repulsion gain K of v = K (d_ref - d) (1/s)", 0.5)
+    damping_m: float = _num(0.0, 1.0, "damped least squares factor (m)", 0.05)
+
+
+@dataclass(frozen=True)
+class HumanConfig(Section):
+    """The tracked human next to the slave arm: a stream on teleop/<sid>/human (world frame)."""
+
+    name: ClassVar[str] = "human"
+    source: str = _choice(
+        ("none", "scripted"),
+        "none, or a scripted forearm published by its own process (a tracker would replace it)",
+        "none",
+    )
+    rate_hz: float = _num(1.0, 1000.0, "skeleton messages per second", 30.0)
+    centre_m: Vec3 = _num(-10.0, 10.0, "scripted forearm centre (m, world)", (0.0, 1.0, 0.5))
+    length_m: float = _num(0.0, 5.0, "scripted forearm length along world x (m)", 0.6)
+    radius_m: float = _num(0.0, 2.0, "scripted forearm capsule radius (m)", 0.05)
+    slide_axis: str = _choice(("none", "x", "y"), "scripted forearm slides along", "none")
+    slide_speed_mps: float = _num(-10.0, 10.0, "scripted slide speed (m/s)", 0.0)
+    start_s: float = _num(0.0, 86400.0, "scripted slide start (s)", 0.0)
+    stop_s: float = _num(0.0, 86400.0, "scripted slide stop (s)", 0.0)
+
+
 _SECTIONS: tuple[type[Section], ...] = (
     RunConfig,
     RobotConfig,
@@ -446,6 +540,9 @@ _SECTIONS: tuple[type[Section], ...] = (
     InitialConfig,
     StabilityConfig,
     SafetyConfig,
+    ArmConfig,
+    AvoidanceConfig,
+    HumanConfig,
 )
 
 
@@ -467,6 +564,9 @@ class Scenario:
     initial: InitialConfig
     stability: StabilityConfig
     safety: SafetyConfig
+    arm: ArmConfig
+    avoidance: AvoidanceConfig
+    human: HumanConfig
 
     def to_toml_dict(self) -> dict[str, Any]:
         """Plain dict of every key (defaults included), for the run's ``config.toml``."""

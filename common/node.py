@@ -15,7 +15,7 @@ estimate and the newest peer state; add the external wrench; step the physics
 
 from __future__ import annotations
 
-import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -24,13 +24,14 @@ import numpy as np
 
 from common.camera import FeatureFrame, PinholeCamera
 from common.config import Scenario
-from common.control import BilateralController, RobotState, damping_warnings
+from common.control import RobotState
+from common.endpoint import CouplingEndpoint
 from common.geometry import Array, pose_from_rotvec, so3_log
-from common.messages import StateDecoder, StateMessage, encode
+from common.messages import StateDecoder, StateMessage
 from common.models import Wrench
 from common.observer import VisualMotionObserver
-from common.safety import CouplingSupervisor, Limits, default_peer_timeout_s
-from common.stability import StabilityMonitor, Verdict
+from common.safety import CouplingSupervisor
+from common.stability import Verdict
 
 TelemetrySink = Callable[[dict[str, Any]], None]
 
@@ -83,9 +84,9 @@ class CameraSnapshot:
 
 @dataclass
 class NodeCounters:
+    """Per-node counts (messages sent and received are the endpoint's)."""
+
     ticks: int = 0
-    sent: int = 0
-    received: int = 0
     frames: int = 0
     frames_without_features: int = 0
 
@@ -109,8 +110,80 @@ def make_camera(scenario: Scenario) -> PinholeCamera:
     return PinholeCamera.from_fov(cam.width, cam.height, cam.vertical_fov_deg)
 
 
-class TeleopNode:
-    """A master or slave node. Owns its world; call :meth:`close` when done."""
+class EndpointNode(ABC):
+    """What every node kind (quadrotor here, arm in ``slave.arm_node``) offers its runtimes.
+
+    The runtimes read ``decoder``, ``supervisor``, ``verdict``, ``warnings``, ``counters`` and
+    ``status_p_co``, set ``peer_alive`` and ``incarnation``, and call :meth:`deliver`,
+    :meth:`tick` and :meth:`close`; a node kind provides the abstract members and ``endpoint``.
+    """
+
+    role: str
+    peer_role: str
+    endpoint: CouplingEndpoint
+    counters: NodeCounters
+    camera_snapshots: list[CameraSnapshot]
+
+    @property
+    @abstractmethod
+    def t_s(self) -> float:
+        """Node (simulated) time (s)."""
+
+    @property
+    @abstractmethod
+    def status_p_co(self) -> Array:
+        """The node's position in channel form (``p_co``, m), for status lines."""
+
+    @abstractmethod
+    def tick(self) -> bytes:
+        """One control period; returns the encoded outgoing state message."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the node's world (and any helper process)."""
+
+    @property
+    def decoder(self) -> StateDecoder:
+        return self.endpoint.decoder
+
+    @property
+    def supervisor(self) -> CouplingSupervisor:
+        return self.endpoint.supervisor
+
+    @property
+    def verdict(self) -> Verdict:
+        return self.endpoint.verdict
+
+    @property
+    def warnings(self) -> list[str]:
+        return self.endpoint.warnings
+
+    @property
+    def peer_alive(self) -> bool:
+        return self.endpoint.peer_alive
+
+    @peer_alive.setter
+    def peer_alive(self, alive: bool) -> None:
+        self.endpoint.peer_alive = alive
+
+    @property
+    def incarnation(self) -> int:
+        return self.endpoint.incarnation
+
+    @incarnation.setter
+    def incarnation(self, inc: int) -> None:
+        self.endpoint.incarnation = inc
+
+    def deliver(self, payload: object, recv_wall_s: float) -> StateMessage | None:
+        """Hand a received payload to the node; bad or stale messages are counted and dropped.
+
+        Returns the accepted message (it becomes the newest peer state), or None.
+        """
+        return self.endpoint.deliver(payload, recv_wall_s)
+
+
+class TeleopNode(EndpointNode):
+    """A master or slave quadrotor node. Owns its world; call :meth:`close` when done."""
 
     def __init__(
         self,
@@ -123,11 +196,8 @@ class TeleopNode:
         wall_clock: Callable[[], float],
         telemetry: TelemetrySink | None = None,
     ) -> None:
-        if role not in ("master", "slave"):
-            raise ValueError(f"role={role!r}: must be 'master' or 'slave'")
         self.role = role
         self.peer_role = "slave" if role == "master" else "master"
-        self.sid = sid
         self.scenario = scenario
         self.world = world
         self.features = features
@@ -151,47 +221,26 @@ class TeleopNode:
             g_co_initial=g0 @ err,
             min_points=scenario.observer.min_points,
         )
-        link = scenario.link
-        round_trip = link.m2s_delay_s + link.s2m_delay_s
-        self.controller = BilateralController(
-            scenario.control, role, scenario.robot.mass_kg, scenario.robot.inertia, round_trip
+        g_est = self.observer.g_co
+        self._V_meas = world.body_velocity()
+        self.endpoint = CouplingEndpoint(
+            role,
+            sid,
+            scenario,
+            scenario.robot.mass_kg,
+            scenario.robot.inertia,
+            run.control_hz,
+            wall_clock,
+            RobotState(g_est[:3, 3], so3_log(g_est[:3, :3]), self._V_meas[:3], self._V_meas[3:]),
         )
-        self.warnings = damping_warnings(scenario.control, scenario.robot.mass_kg, round_trip)
-        self.decoder = StateDecoder(sid=sid, role=self.peer_role)
-        self.stability = StabilityMonitor(scenario.stability)
         self.counters = NodeCounters()
-        self.peer: StateMessage | None = None
-        self.peer_received_wall_s = math.nan
-        self._seq = 0
-        # which process start this is, in every message; the real-time runtime sets a random
-        # one per process (see common.messages), simulated time keeps 1
-        self.incarnation = 1
         self._next_frame_s = 0.0
         self._next_row_s = 0.0
         self._feature_count = 0
         self._measured_velocity = scenario.observer.velocity == "measured"
-        safety, link = scenario.safety, scenario.link
-        timeout = safety.peer_timeout_s or default_peer_timeout_s(
-            run.control_hz, max(link.m2s_delay_s, link.s2m_delay_s)
-        )
-        self.supervisor = CouplingSupervisor(
-            timeout, safety.fade_s, safety.ramp_s, safety.auto_reengage
-        )
-        self.limits = Limits(
-            safety.max_force_n,
-            safety.max_torque_nm,
-            safety.max_speed_mps,
-            safety.max_angular_speed_radps,
-        )
-        self.peer_alive = True  # the real-time runtime clears it when the peer's token goes
-        self._limited = False
-        g_est = self.observer.g_co
-        self._hold_pose = (g_est[:3, 3].copy(), so3_log(g_est[:3, :3]))
         n_snap = scenario.camera.snapshots if hasattr(features, "last_image") else 0
         self._snapshot_times = [k * run.duration_s / max(n_snap, 1) for k in range(n_snap)]
         self.camera_snapshots: list[CameraSnapshot] = []
-        self._V_meas = world.body_velocity()
-        self.last_control = Wrench(np.zeros(3), np.zeros(3))
         self.last_external = Wrench(np.zeros(3), np.zeros(3))
 
     @property
@@ -200,22 +249,9 @@ class TeleopNode:
         return self.world.time_s
 
     @property
-    def verdict(self) -> Verdict:
-        return self.stability.verdict
-
-    def deliver(self, payload: object, recv_wall_s: float) -> StateMessage | None:
-        """Hand a received payload to the node; bad or stale messages are counted and dropped.
-
-        Returns the accepted message (it becomes the newest peer state), or None.
-        """
-        msg = self.decoder.decode(payload, recv_wall_s)
-        if msg is None:
-            return None
-        self.counters.received += 1
-        self.peer = msg
-        self.peer_received_wall_s = recv_wall_s
-        self.controller.receive(RobotState(msg.p, msg.zeta, msg.vel, msg.omega), msg.extra, msg.t)
-        return msg
+    def status_p_co(self) -> Array:
+        """The estimated target position in the camera frame (m), for status lines."""
+        return self.observer.g_co[:3, 3]
 
     def tick(self) -> bytes:
         """One control period; returns the encoded outgoing state message."""
@@ -236,8 +272,7 @@ class TeleopNode:
             own = RobotState(est.p_co, est.zeta_co, V_meas[:3], V_meas[3:])
         else:
             own = RobotState(est.p_co, est.zeta_co, est.v, est.omega)
-        peer = self._peer_state()
-        control = self._supervised_control(own)
+        control = self.endpoint.control(own, self.dt_s)
         external = self.external.wrench(t, g_true, V_meas)
         self.world.apply_body_wrench(
             control.force + external.force, control.torque + external.torque
@@ -247,58 +282,13 @@ class TeleopNode:
         # trapezoidal odometry over the period: the observer sees the mean body velocity
         self.observer.predict(0.5 * (V_meas + V_next), self.dt_s)
         self._V_meas = V_next
-        self.last_control, self.last_external = control, external
+        self.last_external = external
         self.counters.ticks += 1
-        self._check_stability(t, own, peer)
+        self.endpoint.check_stability(t, own)
         if self._telemetry is not None and t + 1e-9 >= self._next_row_s:
             self._next_row_s += self.telemetry_period_s
-            self._telemetry(self._row(t, g_true, est.p_co, est.zeta_co, own))
-        msg = StateMessage(
-            sid=self.sid,
-            role=self.role,
-            seq=self._seq,
-            t=self._wall(),
-            ts=t,
-            p=est.p_co,
-            zeta=est.zeta_co,
-            vel=own.v,
-            omega=own.omega,
-            f=external.force,
-            tau=external.torque,
-            mode=self.supervisor.mode,
-            extra=self.controller.outgoing(),
-            inc=self.incarnation,
-        )
-        self._seq += 1
-        self.counters.sent += 1
-        return encode(msg)
-
-    def _supervised_control(self, own: RobotState) -> Wrench:
-        """Coupling blended with the hold controller by the supervisor's α, then limited.
-
-        ``α·coupling + (1-α)·hold``: in ``engaged`` the paper's (or configured) law alone; in
-        ``hold`` the slave holds the pose it had on entering hold with a spring-damper and
-        the master is only damped; ``align`` ramps between them.
-        """
-        previous = self.supervisor.mode
-        alpha = self.supervisor.update(
-            self._wall(), self.peer_received_wall_s, self.peer_alive, self.dt_s
-        )
-        if self.supervisor.mode == "hold" and previous != "hold":
-            self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
-        coupling = self.controller.wrench(own, self.dt_s)
-        safety = self.scenario.safety
-        damping = np.array(safety.hold_damping)
-        hold_f, hold_tau = -damping * own.v, -damping * own.omega
-        if self.role == "slave":
-            stiffness = np.array(safety.hold_stiffness)
-            p_hold, zeta_hold = self._hold_pose
-            hold_f = hold_f + stiffness * (own.p_co - p_hold)
-            hold_tau = hold_tau + stiffness * (own.zeta_co - zeta_hold)
-        force = alpha * coupling.force + (1.0 - alpha) * hold_f
-        torque = alpha * coupling.torque + (1.0 - alpha) * hold_tau
-        force, torque, self._limited = self.limits.apply(force, torque, own.v, own.omega)
-        return Wrench(force, torque)
+            self._telemetry(self._row(t, g_true, own))
+        return self.endpoint.message(t, own, external)
 
     def _take_snapshot(self, frame: FeatureFrame) -> None:
         """Keep the frame's image with detected and predicted (before correction) points."""
@@ -312,50 +302,18 @@ class TeleopNode:
             CameraSnapshot(self.world.time_s, image.copy(), frame.pixels.copy(), predicted)
         )
 
-    def _peer_state(self) -> RobotState | None:
-        m = self.peer
-        if m is None:
-            return None
-        return RobotState(m.p, m.zeta, m.vel, m.omega)
-
-    def _check_stability(self, t: float, own: RobotState, peer: RobotState | None) -> None:
-        robot = self.scenario.robot
-        v, w, inertia = own.v, own.omega, robot.inertia
-        speed2 = float(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        spin = float(inertia[0] * w[0] * w[0] + inertia[1] * w[1] * w[1] + inertia[2] * w[2] * w[2])
-        kinetic = 0.5 * robot.mass_kg * speed2 + 0.5 * spin
-        gap = 0.0
-        if peer is not None:
-            d = own.p_co - peer.p_co
-            gap = math.sqrt(float(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
-        self.stability.update(t, kinetic, math.sqrt(speed2), gap)
-
-    def _row(
-        self, t: float, g_true: Array, p_co: Array, zeta_co: Array, own: RobotState
-    ) -> dict[str, object]:
-        peer = self.peer
-        nan3 = [math.nan] * 3
+    def _row(self, t: float, g_true: Array, own: RobotState) -> dict[str, object]:
         return {
             "t": t,
             "wall": self._wall(),
-            "p_co": p_co.tolist(),
-            "zeta_co": zeta_co.tolist(),
-            "v": own.v.tolist(),
-            "omega": own.omega.tolist(),
+            "p_co": own.p_co.tolist(),
+            "zeta_co": own.zeta_co.tolist(),
             "p_co_true": g_true[:3, 3].tolist(),
             "zeta_co_true": so3_log(g_true[:3, :3]).tolist(),
             "f_ext": self.last_external.force.tolist(),
             "tau_ext": self.last_external.torque.tolist(),
-            "f_ctrl": self.last_control.force.tolist(),
-            "tau_ctrl": self.last_control.torque.tolist(),
-            "peer_p_co": peer.p.tolist() if peer is not None else nan3,
-            "peer_zeta_co": peer.zeta.tolist() if peer is not None else nan3,
-            "peer_delay_s": (self.peer_received_wall_s - peer.t) if peer is not None else math.nan,
             "n_features": self._feature_count,
-            "mode": self.supervisor.mode,
-            "alpha": self.supervisor.alpha,
-            **{f"energy_{ch}": e for ch, e in self.controller.port_energy_j().items()},
-            "limited": int(self._limited),
+            **self.endpoint.telemetry_columns(own),
         }
 
     def close(self) -> None:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from common.config import Scenario
 from common.link_spec import link_specs
-from common.node import TelemetrySink, TeleopNode
+from common.node import EndpointNode, TelemetrySink
 from common.stability import Verdict
 from common.telemetry import TelemetryWriter
 from netem.delay_line import DelayLine
@@ -25,7 +25,7 @@ from netem.policy import LinkCounters, LinkPolicy
 
 ProgressCallback = Callable[[float, float], None]  # (sim time s, duration s)
 # (role, scenario, sid, wall clock, telemetry sink) -> node; the application wires master/slave
-NodeFactory = Callable[[str, Scenario, str, Callable[[], float], TelemetrySink], TeleopNode]
+NodeFactory = Callable[[str, Scenario, str, Callable[[], float], TelemetrySink], EndpointNode]
 
 _EPS_S = 1e-9  # delivery times are sums of floats; never miss a tick by rounding
 
@@ -143,7 +143,7 @@ class _SimClock:
         return self.now_s
 
 
-def _deliver(line: DelayLine[bytes], node: TeleopNode, now: float) -> None:
+def _deliver(line: DelayLine[bytes], node: EndpointNode, now: float) -> None:
     for payload in line.pop_due(now + _EPS_S):
         node.deliver(payload, now)
 

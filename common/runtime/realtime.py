@@ -56,13 +56,13 @@ from common.net import (
     open_session,
     state_key,
 )
-from common.node import TeleopNode
+from common.node import EndpointNode
 from common.runtime.rate import RateLoop
 from common.telemetry import TelemetryWriter
 
 EXIT_OK, EXIT_UNSTABLE, EXIT_ERROR, EXIT_NO_PEER = 0, 1, 2, 3
 
-NodeBuilder = Callable[..., TeleopNode]
+NodeBuilder = Callable[..., EndpointNode]
 
 
 _PR_SET_TIMERSLACK = 29  # linux/prctl.h
@@ -141,7 +141,7 @@ def run_node_process(
         opts.out_dir / "telemetry" / f"{role}.msgpack",
         header={"role": role, "scenario": scenario.name, "runtime": "realtime", "sid": sid},
     )
-    node: TeleopNode | None = None
+    node: EndpointNode | None = None
     incarnation = new_incarnation()
     report["incarnation"] = incarnation
     try:
@@ -222,7 +222,7 @@ class _NodeIo:
     engage_requests: int = 0
 
 
-def _follow_peer(node: TeleopNode, watch: LivelinessWatch) -> None:
+def _follow_peer(node: EndpointNode, watch: LivelinessWatch) -> None:
     """Peer alive iff it holds a token; accept only the incarnation that token names."""
     inc = watch.live_incarnation(node.peer_role)
     if inc is None:
@@ -232,7 +232,7 @@ def _follow_peer(node: TeleopNode, watch: LivelinessWatch) -> None:
     node.peer_alive = inc is not None
 
 
-def _handle_commands(node: TeleopNode, io: _NodeIo) -> None:
+def _handle_commands(node: EndpointNode, io: _NodeIo) -> None:
     for payload, _ in io.commands.drain():
         name, reason, detail = decode_command(payload)
         if name is None:
@@ -248,7 +248,7 @@ def _handle_commands(node: TeleopNode, io: _NodeIo) -> None:
         node.supervisor.request_engage()
 
 
-def _log_rejections(node: TeleopNode, io: _NodeIo) -> None:
+def _log_rejections(node: EndpointNode, io: _NodeIo) -> None:
     last = node.decoder.last_rejection
     if last is None:
         return
@@ -259,7 +259,7 @@ def _log_rejections(node: TeleopNode, io: _NodeIo) -> None:
 
 def _loop(
     scenario: Scenario,
-    node: TeleopNode,
+    node: EndpointNode,
     io: _NodeIo,
     stop: StopFlag,
     opts: NodeProcessOptions,
@@ -299,23 +299,22 @@ def _loop(
         rate.wait()
 
 
-def _status(node: TeleopNode, delays: list[float]) -> dict[str, Any]:
-    est = node.observer.g_co
+def _status(node: EndpointNode, delays: list[float]) -> dict[str, Any]:
     return {
         "role": node.role,
         "t": node.t_s,
-        "p_co": est[:3, 3].tolist(),
+        "p_co": node.status_p_co.tolist(),
         "peer_delay_ms": delays[-1] * 1e3 if delays else None,
-        "received": node.counters.received,
+        "received": node.endpoint.counters.received,
         "mode": node.supervisor.mode,
         "rejected": node.decoder.rejected_total,
     }
 
 
-def _node_report(node: TeleopNode) -> dict[str, Any]:
+def _node_report(node: EndpointNode) -> dict[str, Any]:
     return {
         "t_end_s": node.t_s,
-        "counters": asdict(node.counters),
+        "counters": {**asdict(node.counters), **asdict(node.endpoint.counters)},
         "rejections": node.decoder.rejections,
         "rejected_total": node.decoder.rejected_total,
         "stable": node.verdict.stable,
