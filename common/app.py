@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from common.config import Scenario
-from common.node import TelemetrySink, TeleopNode
+from common.node import EndpointNode, TelemetrySink
 
 
 def build_role(
@@ -14,12 +14,16 @@ def build_role(
     sid: str,
     wall_clock: Callable[[], float],
     telemetry: TelemetrySink | None = None,
-) -> TeleopNode:
-    """Build the master or the slave node of a scenario."""
+) -> EndpointNode:
+    """Build the master or the slave node of a scenario (``[robot] slave``: quadrotor or arm)."""
     if role == "master":
         from master.node import build_master
 
         return build_master(scenario, sid, wall_clock, telemetry)
+    if role == "slave" and scenario.robot.slave == "arm":
+        from slave.arm_node import build_arm_slave
+
+        return build_arm_slave(scenario, sid, wall_clock, telemetry)
     if role == "slave":
         from slave.node import build_slave
 

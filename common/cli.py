@@ -121,6 +121,12 @@ def _parser() -> argparse.ArgumentParser:
         "'blackhole off', 'stats' (0 = any free port, printed at start)",
     )
 
+    human = sub.add_parser(
+        "human", help="the scripted human tracker beside the slave arm ([human] of the scenario)"
+    )
+    _add_scenario_args(human)
+    _add_session_args(human)
+
     engage = sub.add_parser(
         "engage",
         help="ask running nodes in hold to re-engage (through align); needed when "
@@ -284,6 +290,24 @@ def _cmd_link(args: argparse.Namespace) -> int:
         session.close()
 
 
+def _cmd_human(args: argparse.Namespace) -> int:
+    from common.net import open_session
+    from common.runtime.human_process import run_human_process
+    from common.runtime.realtime import StopFlag
+
+    scenario = load_scenario(args.scenario, args.overrides, args.duration)
+    out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.sid}"
+    stop = StopFlag()
+    stop.install()
+    session = open_session(_net(args))
+    try:
+        return run_human_process(
+            scenario, session, args.sid, out / "telemetry" / "human.json", stop
+        )
+    finally:
+        session.close()
+
+
 def _cmd_engage(args: argparse.Namespace) -> int:
     from common.commands import encode_command
     from common.net import command_key, open_session, put_when_matched
@@ -388,6 +412,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_router(args)
         if args.command == "engage":
             return _cmd_engage(args)
+        if args.command == "human":
+            return _cmd_human(args)
         if args.command == "scenarios":
             for name in list_scenarios():
                 print(name)

@@ -112,6 +112,11 @@ class CouplingEndpoint:
         self.controller.receive(RobotState(msg.p, msg.zeta, msg.vel, msg.omega), msg.extra, msg.t)
         return msg
 
+    def forget_peer(self) -> None:
+        """Drop the peer's last state and its freshness (a new peer process starts)."""
+        self.peer = None
+        self.peer_received_wall_s = math.nan
+
     def peer_state(self) -> RobotState | None:
         m = self.peer
         return None if m is None else RobotState(m.p, m.zeta, m.vel, m.omega)

@@ -38,6 +38,14 @@ from common.summary import build_summary
 from common.telemetry import TelemetryLog, read_telemetry
 
 ROLES = ("master", "slave", "link")
+HELPERS = ("link", "human")  # processes that must outlive the nodes: their exit aborts a run
+
+
+def roles_of(scenario: Scenario) -> tuple[str, ...]:
+    """The processes a run starts: the nodes, the link, and the human tracker if scripted."""
+    return (*ROLES, "human") if scenario.human.source == "scripted" else ROLES
+
+
 STARTUP_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 10.0
 
@@ -78,12 +86,14 @@ class _Statuses:
 def _child_commands(
     config_path: Path, out: Path, sid: str, ports: dict[str, int]
 ) -> dict[str, list[str]]:
+    """The command of every process in ``ports`` (each listens on its own port)."""
+
     def ep(role: str) -> str:
         return f"tcp/127.0.0.1:{ports[role]}"
 
     base = [sys.executable, "-m", "common.cli"]
     common_args = [str(config_path), "--sid", sid, "--out", str(out)]
-    return {
+    commands = {
         "master": [*base, "master", *common_args, "--listen", ep("master")],
         "slave": [*base, "slave", *common_args, "--listen", ep("slave"), "--connect", ep("master")],
         "link": [
@@ -98,10 +108,18 @@ def _child_commands(
             ep("slave"),
         ],
     }
+    if "human" in ports:
+        commands["human"] = [
+            *base, "human", *common_args, "--listen", ep("human"), "--connect", ep("slave")
+        ]  # fmt: skip
+    return commands
 
 
 def _start(cmd: list[str], log: IO[bytes]) -> subprocess.Popen[bytes]:
+    # one BLAS thread: the nodes' small matrices gain nothing from more, and spare threads
+    # spinning on 2 shared cores cost the 500-1000 Hz loops their deadlines
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
     return subprocess.Popen(
         cmd,
         stdout=log,
@@ -169,7 +187,8 @@ def run_distributed(
     prepare_run_dir(out, scenario)
     (out / "logs").mkdir(exist_ok=True)
     sid = f"run{secrets.token_hex(4)}"
-    ports = {role: free_tcp_port() for role in ROLES}
+    roles = roles_of(scenario)
+    ports = {role: free_tcp_port() for role in roles}
     commands = _child_commands(out / "config.toml", out, sid, ports)
     # what `teleop engage --run OUT` (or any other tool) needs to join the session
     endpoints = {role: f"tcp/127.0.0.1:{port}" for role, port in ports.items()}
@@ -183,14 +202,14 @@ def run_distributed(
     watch = LivelinessWatch(session, sid)
     statuses = _Statuses(session, sid)
     try:
-        for role in ROLES:
+        for role in roles:
             with open(out / "logs" / f"{role}.log", "wb") as log:
                 procs[role] = _start(commands[role], log)
         aborted = _supervise(scenario, out, procs, watch, statuses, bar)
     except KeyboardInterrupt:
         aborted = "interrupted by the user (Ctrl-C)"
     finally:
-        _stop(procs, ("master", "slave", "link"))
+        _stop(procs, roles)
         exit_codes = {role: p.returncode for role, p in procs.items()}
         if bar is not None:
             bar.close()
@@ -224,15 +243,15 @@ def _supervise(
             rc = p.poll()
             if rc is None:
                 continue
-            if role == "link" or rc != 0 or not ready:
+            if role in HELPERS or rc != 0 or not ready:
                 return (
                     f"{role} process died (exit code {rc}) — see {out / 'logs' / (role + '.log')}: "
                     f"{_tail(out / 'logs' / (role + '.log'))}"
                 )
         if not ready:
-            ready = watch.wait_for(ROLES, 0.2)
+            ready = watch.wait_for(procs, 0.2)
             if not ready and time.monotonic() - started > STARTUP_TIMEOUT_S:
-                missing = ", ".join(sorted(set(ROLES) - watch.alive()))
+                missing = ", ".join(sorted(set(procs) - watch.alive()))
                 return f"processes not ready after {STARTUP_TIMEOUT_S:.0f} s: {missing}"
             continue
         if procs["master"].poll() is not None and procs["slave"].poll() is not None:

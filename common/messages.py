@@ -268,7 +268,7 @@ class Rejection(StrEnum):
     WRONG_ROLE = "wrong_role"
     BAD_MODE = "bad_mode"
     FUTURE_TIMESTAMP = "future_timestamp"  # t > receiver wall clock + max_future_s
-    OTHER_INCARNATION = "other_incarnation"  # inc is not the live one (or none is alive)
+    OTHER_INCARNATION = "other_incarnation"  # inc is not the live one (a dead predecessor)
     STALE_SEQ = "stale_seq"  # seq <= last accepted seq (duplicate or reordered)
     UNEXPECTED = "unexpected"  # safety net: an exception none of the checks foresaw
 
@@ -304,10 +304,11 @@ class StateDecoder:
 
     Sequence numbers must increase strictly within one sender incarnation. The runtime tells
     the decoder the peer's live incarnation (from its liveliness token
-    ``teleop/<sid>/alive/<role>/<inc>``) with :meth:`expect_incarnation`, or that no peer
-    process is alive with :meth:`expect_no_peer`; messages of any other incarnation (a dead
-    process's states still in the link) are dropped, and a new incarnation starts the seq
-    filter afresh. Until told either (simulated time), any incarnation passes.
+    ``teleop/<sid>/alive/<role>/<inc>``) with :meth:`expect_incarnation`; messages of any other
+    incarnation (a dead predecessor's states still in the link) are dropped, and a new
+    incarnation starts the seq filter afresh. While no token is alive the last live
+    incarnation stays expected: its last states still arrive, harmlessly (the supervisor holds
+    on the missing token). Until told (simulated time), any incarnation passes.
     """
 
     def __init__(
@@ -352,7 +353,6 @@ class StateDecoder:
         self._last_seq: int | None = None
         self._expected_inc: int | None = None
         self._accept_any_inc = True
-        self._peer_dead = False
         self._last_rejection: tuple[Rejection, str] | None = None
 
     @property
@@ -385,22 +385,18 @@ class StateDecoder:
         """The last live peer incarnation the decoder was told of (None: never told)."""
         return self._expected_inc
 
-    def expect_incarnation(self, inc: int) -> None:
-        """Accept only messages of incarnation ``inc`` from now on.
+    def expect_incarnation(self, inc: int) -> bool:
+        """Accept only messages of incarnation ``inc`` from now on; True if it is a new one.
 
         A new incarnation forgets the last accepted seq, so the restarted process's seq 0 is
         accepted; the same one again (a frozen process whose token came back) keeps it.
         """
-        if inc != self._expected_inc:
-            self._expected_inc = inc
-            self._last_seq = None
         self._accept_any_inc = False
-        self._peer_dead = False
-
-    def expect_no_peer(self) -> None:
-        """No peer process is alive: accept nothing until :meth:`expect_incarnation`."""
-        self._accept_any_inc = False
-        self._peer_dead = True
+        if inc == self._expected_inc:
+            return False
+        self._expected_inc = inc
+        self._last_seq = None
+        return True
 
     def decode(self, data: object, now_wall_s: float | None = None) -> StateMessage | None:
         """Validate and decode ``data``; return None (and count why) if it is rejected.
@@ -523,9 +519,8 @@ class StateDecoder:
                 Rejection.FUTURE_TIMESTAMP, f"t={t:.3f} is {t - now:.3f} s ahead of the receiver"
             )
         # Order last: a malformed message is reported as malformed even when also stale.
-        if not self._accept_any_inc and (self._peer_dead or inc != self._expected_inc):
-            live = "none" if self._peer_dead else self._expected_inc
-            raise _Rejected(Rejection.OTHER_INCARNATION, f"inc={inc}, live is {live}")
+        if not self._accept_any_inc and inc != self._expected_inc:
+            raise _Rejected(Rejection.OTHER_INCARNATION, f"inc={inc}, live is {self._expected_inc}")
         if self._last_seq is not None and seq <= self._last_seq:
             raise _Rejected(Rejection.STALE_SEQ, f"seq={seq} <= last accepted {self._last_seq}")
 

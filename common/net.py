@@ -324,6 +324,12 @@ def wait_matched(publisher: zenoh.Publisher, timeout_s: float) -> bool:
         listener.undeclare()
 
 
+def human_key(sid: str) -> str:
+    """The tracked human's skeleton stream (``common.human``): ``teleop/<sid>/human``."""
+    _check_chunk("sid", sid)
+    return f"teleop/{sid}/human"
+
+
 def put_when_matched(session: zenoh.Session, key: str, payload: bytes, timeout_s: float) -> bool:
     """Publish one ``payload`` on ``key`` once a subscriber matches; False if none within
     ``timeout_s`` (s), and then nothing is sent. For one-off messages such as commands."""

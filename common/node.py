@@ -16,7 +16,7 @@ estimate and the newest peer state; add the external wrench; step the physics
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -120,6 +120,7 @@ class EndpointNode(ABC):
 
     role: str
     peer_role: str
+    dt_s: float  # control period (s)
     endpoint: CouplingEndpoint
     counters: NodeCounters
     camera_snapshots: list[CameraSnapshot]
@@ -173,6 +174,11 @@ class EndpointNode(ABC):
     @incarnation.setter
     def incarnation(self, inc: int) -> None:
         self.endpoint.incarnation = inc
+
+    def side_inputs(self) -> Mapping[str, Callable[[object, float], object]]:
+        """Streams besides the peer's state: name -> handler(payload, receive time s); the
+        real-time runtime subscribes ``teleop/<sid>/<name>`` for each. None by default."""
+        return {}
 
     def deliver(self, payload: object, recv_wall_s: float) -> StateMessage | None:
         """Hand a received payload to the node; bad or stale messages are counted and dropped.

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -160,8 +160,12 @@ def plot_link_delay(delays_ms: Mapping[str, np.ndarray], out: Path) -> Path:
             ax.set_xticks([])
             ax.set_yticks([])
             continue
-        edges = np.histogram_bin_edges(finite, bins="auto")
-        bins = edges if len(edges) <= _MAX_BINS + 1 else _MAX_BINS
+        spread = float(np.ptp(finite))
+        if spread <= 1e-9 * max(1.0, float(np.abs(finite).max())):
+            bins: Any = 1  # a constant delay (simulated time): "auto" cannot bin a zero range
+        else:
+            edges = np.histogram_bin_edges(finite, bins="auto")
+            bins = edges if len(edges) <= _MAX_BINS + 1 else _MAX_BINS
         ax.hist(finite, bins=bins, color="tab:green", alpha=0.75)
         median, p99 = np.percentile(finite, [50, 99])
         ax.axvline(median, color="k", lw=1.2, label=f"median {median:.1f} ms")

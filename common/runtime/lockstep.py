@@ -1,11 +1,15 @@
 """Simulated-time runtime: master and slave in one process, stepped in lockstep.
 
-Both nodes tick at the same simulated instants ``k·dt``. Each outgoing message goes through
+The simulated clock advances in steps of the faster node's period; each node ticks every
+``its period / that step`` steps (the arm slave at 1 kHz with a 500 Hz master: every step
+and every other step). Each outgoing message goes through
 the direction's :class:`netem.policy.LinkPolicy` (in simulated time) into a delay line and is
 delivered to the peer at the first tick at or after its delivery time. A message sent at
 tick k with zero delay arrives at tick k+1, as it would on a real link. The wall clock
 the nodes see is the simulated clock, so message timestamps and measured delays are in
-simulated seconds. Deterministic for a given seed.
+simulated seconds. A scripted human (``[human] source = "scripted"``) is evaluated on the
+same clock and handed to the slave's ``human`` input as the ``teleop human`` process would
+publish it. Deterministic for a given seed.
 """
 
 from __future__ import annotations
@@ -88,20 +92,29 @@ def run_lockstep(
         "s2m": LinkPolicy(specs["s2m"], seed * 2 + 2),
     }
     lines: dict[str, DelayLine[bytes]] = {"m2s": DelayLine(), "s2m": DelayLine()}
-    n_ticks = round(scenario.run.duration_s * scenario.run.control_hz)
-    dt = 1.0 / scenario.run.control_hz
+    dt = min(master.dt_s, slave.dt_s)
+    every_m = _ticks_per_step(master.dt_s, dt, "master")
+    every_s = _ticks_per_step(slave.dt_s, dt, "slave")
+    n_steps = round(scenario.run.duration_s / dt)
+    human = _human_feed(scenario, slave)
     started = time.perf_counter()
-    progress_every = max(1, round(scenario.run.control_hz))
+    progress_every = max(1, round(1.0 / dt))
     try:
         clock = time.perf_counter
-        for k in range(n_ticks):
+        for k in range(n_steps):
             t0 = clock()
             now = k * dt
             sim_clock.now_s = now
-            _deliver(lines["m2s"], slave, now)
-            _deliver(lines["s2m"], master, now)
-            _send(policies["m2s"], lines["m2s"], master.tick(), now)
-            _send(policies["s2m"], lines["s2m"], slave.tick(), now)
+            if human is not None:
+                human(now)
+            slave_due, master_due = k % every_s == 0, k % every_m == 0
+            if slave_due:
+                _deliver(lines["m2s"], slave, now)
+            if master_due:
+                _deliver(lines["s2m"], master, now)
+                _send(policies["m2s"], lines["m2s"], master.tick(), now)
+            if slave_due:
+                _send(policies["s2m"], lines["s2m"], slave.tick(), now)
             if tick_times is not None:
                 tick_times.append(clock() - t0)
             if progress is not None and k % progress_every == 0:
@@ -141,6 +154,33 @@ class _SimClock:
 
     def __call__(self) -> float:
         return self.now_s
+
+
+def _ticks_per_step(period_s: float, step_s: float, role: str) -> int:
+    ratio = period_s / step_s
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise ValueError(
+            f"{role}: control period {period_s} s is not a multiple of the lockstep's {step_s} s "
+            "(make the control rates integer multiples of each other)"
+        )
+    return round(ratio)
+
+
+def _human_feed(scenario: Scenario, slave: EndpointNode) -> Callable[[float], None] | None:
+    """The scripted human, delivered to the slave's ``human`` input at simulated time."""
+    handler = slave.side_inputs().get("human")
+    if scenario.human.source != "scripted" or handler is None:
+        return None
+    from common.human_stream import ScriptedHumanSource
+
+    source = ScriptedHumanSource(scenario.human)
+
+    def feed(now_s: float) -> None:
+        payload = source.due(now_s)
+        if payload is not None:
+            handler(payload, now_s)
+
+    return feed
 
 
 def _deliver(line: DelayLine[bytes], node: EndpointNode, now: float) -> None:

@@ -161,6 +161,8 @@ def run_node_process(
             stack.callback(token.undeclare)
             watch = io.watch
             needed = {peer_role, "link"} if opts.via_link else {peer_role}
+            if role == "slave" and scenario.human.source != "none":
+                needed.add("human")  # the arm must know where the human is before it moves
             writer.event("waiting", wall=time.time(), needed=sorted(needed))
             if not _wait_for_roles(watch, needed, opts.peer_wait_s, stop):
                 if stop.is_set():
@@ -175,6 +177,9 @@ def run_node_process(
             node = build(role, scenario, sid, time.time, writer.write)
             node.incarnation = incarnation
             stack.callback(node.close)
+            for name, handler in node.side_inputs().items():
+                box = stack.enter_context(Mailbox(session, f"teleop/{sid}/{name}", 64, time.time))
+                io.side_inputs.append((box, handler))
             writer.event("engaged", wall=time.time(), t=0.0, incarnation=incarnation)
             status, reason = _loop(scenario, node, io, stop, opts, report)
             report["exit"] = reason
@@ -220,15 +225,21 @@ class _NodeIo:
     command_log: RateLimitedLog = field(default_factory=lambda: RateLimitedLog("commands"))
     bad_commands: dict[str, int] = field(default_factory=dict)
     engage_requests: int = 0
+    side_inputs: list[tuple[Mailbox, Callable[[object, float], object]]] = field(
+        default_factory=list
+    )
 
 
 def _follow_peer(node: EndpointNode, watch: LivelinessWatch) -> None:
-    """Peer alive iff it holds a token; accept only the incarnation that token names."""
+    """Peer alive iff it holds a token; accept only the incarnation that token names.
+
+    A new incarnation (a restarted peer) restarts the seq filter and forgets the old one's
+    state, so the supervisor re-engages on the new process's first state, not on its dead
+    predecessor's last ones still in the link.
+    """
     inc = watch.live_incarnation(node.peer_role)
-    if inc is None:
-        node.decoder.expect_no_peer()  # a dead process's states still in the link are dropped
-    else:
-        node.decoder.expect_incarnation(inc)  # a new one restarts the seq filter
+    if inc is not None and node.decoder.expect_incarnation(inc):
+        node.endpoint.forget_peer()
     node.peer_alive = inc is not None
 
 
@@ -266,7 +277,7 @@ def _loop(
     report: dict[str, Any],
 ) -> tuple[int, str]:
     duration = scenario.run.duration_s
-    rate = RateLoop(1.0 / scenario.run.control_hz)
+    rate = RateLoop(node.dt_s)
     delays: list[float] = []
     report["delays_s"] = delays
     status_period = 1.0 / opts.status_hz
@@ -285,6 +296,9 @@ def _loop(
             return EXIT_OK, f"stopped by {stop.signal_name or 'request'}"
         if node.t_s >= duration - 1e-9:
             return EXIT_OK, "completed"
+        for box, handler in io.side_inputs:
+            for payload, received_wall in box.drain():
+                handler(payload, received_wall)
         for payload, received_wall in io.mailbox.drain():
             msg = node.deliver(payload, received_wall)
             if msg is not None:

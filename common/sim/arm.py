@@ -90,6 +90,9 @@ DEFAULT_INITIAL_JOINTS = (0.0, 0.573010512, 0.0, -1.6316791705, 0.0, 0.936902971
 # distances over the visual meshes of the links listed, rounded up to 1 mm.
 _CAPSULE_RADII_M = (0.151, 0.133, 0.115, 0.093)  # links 0-1, 2-3, 4-5, 6-7
 _CAPSULE_LINK_POINTS = (-1, 1, 3, 5)  # segment k starts at the origin of this link (-1 = base)
+# The link each capsule of ArmWorld.link_capsules is fixed to (its points lie on the axes of the
+# joints inside it, so any link between its ends gives the same point velocity): for Jacobians.
+CAPSULE_LINKS = (0, 2, 4, 6, TOOL_LINK)
 
 
 class ArmSpecError(ValueError):
@@ -869,6 +872,47 @@ class ArmWorld:
         tool = self._spec.tool
         capsules.append((flange.copy(), tip.copy(), max(tool.shaft_radius_m, tool.tip_radius_m)))
         return capsules
+
+    def capsule_links(self) -> tuple[int, ...]:
+        """Link index (for :meth:`point_jacobian`) of each capsule of :meth:`link_capsules`."""
+        return CAPSULE_LINKS
+
+    def point_jacobian(self, link_index: int, point_w: Sequence[float] | Array) -> Array:
+        """``J_p`` (3 x 7): world velocity ``J_p q̇`` (m/s) of the point ``point_w`` (world, m)
+        moving rigidly with link ``link_index`` (0..7; 7 = tool), at the current joints."""
+        self._check_open()
+        if isinstance(link_index, bool) or not isinstance(link_index, int | np.integer):
+            raise ValueError(f"link_index={link_index!r}: must be an integer in [0, {TOOL_LINK}]")
+        if not 0 <= int(link_index) <= TOOL_LINK:
+            raise ValueError(f"link_index={link_index!r}: must be an integer in [0, {TOOL_LINK}]")
+        p = np.asarray(point_w, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"point_w of shape {p.shape}: must be 3 finite numbers (m)")
+        c = self._client
+        ls = c.getLinkState(self._robot_id, int(link_index), computeForwardKinematics=1)
+        # the link frame from the (double) centre-of-mass frame and the local inertial frame:
+        # p_link = R_lc R_wcᵀ (p - c) + p_lc
+        R_wc = _rotation_from_quaternion(*ls[1])
+        R_lc = _rotation_from_quaternion(*ls[3])
+        local = R_lc @ (R_wc.T @ (p - np.array(ls[0]))) + np.array(ls[2])
+        lin, _ = c.calculateJacobian(
+            self._robot_id, int(link_index), local.tolist(), self._joint_lists()[0],
+            self._zeros, self._zeros,
+        )  # fmt: skip
+        J = np.array(lin)
+        if self._spec.base_yaw_rad != 0.0:  # PyBullet returns base axes
+            J = self._R_wb @ J
+        return J
+
+    @property
+    def gravity_w(self) -> Array:
+        """Gravity vector in the world (m/s²)."""
+        return self._spec.gravity_w
+
+    @property
+    def joint_damping_nms(self) -> float:
+        """Viscous damping ``D`` of every joint (N·m·s/rad), applied by the simulator."""
+        return self._spec.joint_damping_nms
 
     # ------------------------------------------------------------------ lifecycle
 

@@ -261,11 +261,9 @@ def test_slave_holds_during_a_fault_and_reengages_after(fault: Fault, node_rig: 
     for name, f in max_force.items():
         assert f <= limits[name] * (1 + 1e-9), (name, figures)
     assert report["final_mode"] == "engaged", report
-    # Nothing of the genuine stream was dropped as malformed, stale or forged. What arrives
-    # while the master holds no token is dropped as another incarnation by design: after a
-    # kill its last states in the link; in a partition the states that cross the healed
-    # link before the token is declared again on it (seen: 8).
-    assert set(report["rejections"]) <= {"other_incarnation"}, figures
+    # The genuine stream lost nothing (the dead master's last states, arriving while no
+    # token is alive, are still its incarnation's: accepted, and the slave holds anyway).
+    assert report["rejections"] == {}, figures
     if fault.name == "kill_master":
         # seq restarted at 0 and was accepted at once: align one m2s delay after the new
         # master engaged (then the ramp, which a stall may interrupt)

@@ -379,7 +379,7 @@ def test_a_new_incarnation_restarts_the_sequence_and_the_dead_one_is_dropped() -
     dec.expect_incarnation(7)
     assert dec.decode(encode(make_message(seq=900, inc=7)), NOW) is not None
     assert dec.decode(encode(make_message(seq=0, inc=7)), NOW) is None  # stale within inc 7
-    dec.expect_incarnation(8)  # the peer's token now names incarnation 8
+    assert dec.expect_incarnation(8) is True  # the peer's token now names incarnation 8
     assert dec.last_seq is None
     # the dead incarnation's last states still in the link: dropped, even with a higher seq
     assert dec.decode(encode(make_message(seq=901, inc=7)), NOW) is None
@@ -387,13 +387,12 @@ def test_a_new_incarnation_restarts_the_sequence_and_the_dead_one_is_dropped() -
     assert dec.last_rejection[0] is Rejection.OTHER_INCARNATION
     assert dec.decode(encode(make_message(seq=0, inc=8)), NOW) is not None  # accepted at once
     assert dec.decode(encode(make_message(seq=0, inc=8)), NOW) is None
-    dec.expect_no_peer()  # its token went: nothing is accepted, not even incarnation 8
-    assert dec.decode(encode(make_message(seq=1, inc=8)), NOW) is None
-    dec.expect_incarnation(8)  # the same incarnation again (a frozen peer's token came back)
-    assert dec.last_seq == 0  # its seq filter kept
+    # the same incarnation again (a frozen peer's token came back): its seq filter is kept
+    assert dec.expect_incarnation(8) is False
+    assert dec.last_seq == 0
     assert dec.decode(encode(make_message(seq=0, inc=8)), NOW) is None
     assert dec.decode(encode(make_message(seq=2, inc=8)), NOW) is not None
-    assert dec.rejections == {"stale_seq": 3, "other_incarnation": 2}
+    assert dec.rejections == {"stale_seq": 3, "other_incarnation": 1}
     assert dec.accepted == 3
 
 

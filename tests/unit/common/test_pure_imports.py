@@ -38,6 +38,9 @@ PURE_MODULES: tuple[str, ...] = (
     "common.impedance",
     "common.hybrid_control",
     "common.motion_control",
+    "common.arm_controller",
+    "common.human_stream",
+    "common.endpoint",
     "netem.policy",
     "netem.delay_line",
 )

@@ -1,0 +1,742 @@
+"""Per-tick controller of paper B's slave arm: estimation, interaction control and avoidance.
+
+One :meth:`ArmController.step` per control period (1 kHz) composes the pure pieces:
+
+1. **Contact wrench** ``h`` (the wrench the environment exerts on the tool, world axes, about
+   the tool tip): the wrist F/T sample minus the tool's weight
+   (:func:`common.ft_sensor.compensate_tool_weight`), moved from the sensor origin to the tip.
+   Contact is declared when ``|f| > contact_threshold_n`` and left when it drops below half of
+   it (hysteresis: the noise cannot chatter the flag).
+2. **Object pose** at the camera rate (a frame is due every ``1/camera_hz`` s of ``t_s``): the
+   EKF of :mod:`common.pose_ekf` predicts over the time since its last update and fuses the
+   landmark pixels of the world's camera, seen through the camera calibration the controller
+   is told; with ``estimator="fused"`` and in contact also the contact normal ``h/|h|`` and the
+   tip position from the kinematics, unless the measured normal is further than
+   ``contact_gate_rad`` from the predicted one (an outlier gate). The tip of a compliant
+   surface sinks into it by ``|f|/K_e``; with ``contact_stiffness_npm`` set, the tip is moved
+   back by that much along the normal before it enters the filter (without it the filter
+   estimates the *pressed* surface, which makes the impedance behave as against a rigid one:
+   steady force ``K_p`` x depth).
+   ``estimator="fixed"`` keeps ``g_wo_initial`` (a known object; the nominal runs).
+   The plan is mapped through a first-order smoothing of the estimate (time constant
+   ``plan_smoothing_s``) so the 26 Hz updates do not step the reference.
+3. **Reference**: an :class:`~common.trajectory.ObjectFramePlan` sampled at ``t_s`` through the
+   (smoothed) estimate, or, for teleoperation, a :class:`~common.trajectory.FrameState` given in
+   the object frame that the caller updates. Plus the avoidance offset (below).
+4. **Law**: ``"impedance"``: the compliant frame of :class:`~common.impedance.ImpedanceFilter`
+   under ``h + wrench_extra`` tracked by the operational-space loop of
+   :mod:`common.motion_control` with the measured ``h`` compensated (so the loop's own stiffness
+   does not add in series). ``h`` enters both at every tick, in contact or not: its free-space
+   content (sensor noise, the tool's inertial wrench) is small, and gating it on the contact
+   flag would step the torque at the first touch. With ``K_p = 0`` and the bilateral coupling
+   force as ``wrench_extra`` the compliant frame is an admittance the coupling drives: at rest
+   in contact ``h = -wrench_extra``. ``"hybrid"``: the same impedance path in free space; in
+   contact the hybrid force/motion law (eqs. 19-20, :mod:`common.hybrid_control`) on the
+   estimated surface with the commanded normal force ``normal_force_n``, blended in (and out)
+   linearly over ``hybrid_blend_s``, so the torque is continuous across the switch.
+5. **Skeleton avoidance** (:mod:`common.skeleton`): for every robot capsule
+   (``world.link_capsules()``, the tool last) its closest human capsule and the repulsive
+   velocity ``v_i = K (d_ref - d_i) n_i`` of its closest point. These are mapped to one joint
+   velocity ``q̇_rep = Σ_i J_iᵀ (J_i J_iᵀ + λ² I)⁻¹ v_i`` (per-link inverse kinematics,
+   :func:`~common.skeleton.joint_velocity_for_repulsion`, ``J_i`` the point Jacobian of the
+   capsule's link). The robot follows ``q̇_rep`` in two parts: the tool-tip velocity it implies,
+   ``u = J_v q̇_rep``, deforms the reference path through an offset ``x`` (world, m) with
+
+       ẋ = u - k_ret (1 - a) x,     a = clip((d_ref - d_min) / d_blend, 0, 1),
+
+   and the rest of ``q̇_rep`` enters as the null-space velocity reference of the motion loop.
+   Inside the protective sphere deeper than ``d_blend`` (``a = 1``) the offset only grows
+   with the repulsion; outside it (``a = 0``) it returns to the plan exponentially at
+   ``k_ret`` (1/s). ``u`` and ``q̇_rep`` are scaled together to at most
+   ``avoidance_max_speed_m_s``. Every term is continuous in the distances (``v_i = 0`` at
+   ``d_ref``), so no torque jumps when a link enters or leaves ``d_ref``. A 6-D task on a
+   7-joint arm leaves a 1-D null space (the elbow's self-motion): the wrist and tool can only
+   be moved away through the offset, which is why all links' repulsion feeds ``u``.
+
+Frames: world "w" = the arm's world (PyBullet's, z up); object "o" with its outward surface
+normal ``surface_normal_o``; tool tip "t"; camera "c" (OpenCV axes). Units SI (m, s, rad, N,
+N·m; timings in µs). Orientations are scalar-first unit quaternions.
+
+Pure numpy (no simulator, no clock: the step timer is injectable).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.camera import PinholeCamera
+from common.checks import is_finite_real
+from common.ft_sensor import STANDARD_GRAVITY_W, ToolLoad, compensate_tool_weight
+from common.geometry import Array, cross, make_pose
+from common.hybrid_control import HybridForceMotionController, HybridGains, surface_rotation
+from common.impedance import ImpedanceFilter, ImpedanceGains
+from common.motion_control import (
+    ArmState,
+    CartesianMotionController,
+    InverseDynamicsConfig,
+    TrackingGains,
+    task_torque,
+)
+from common.pose_ekf import (
+    ContactMeasurement,
+    ObjectPoseEkf,
+    PoseEkfSpec,
+    pose_from_state,
+    state_from_pose,
+)
+from common.quaternion import quat_multiply, quat_to_matrix
+from common.skeleton import (
+    AvoidanceSpec,
+    Capsule,
+    closest_proximities,
+    joint_velocity_for_repulsion,
+    repulsive_velocity,
+)
+from common.trajectory import FrameState, ObjectFramePlan, unit
+
+Estimator = Literal["vision", "fused", "fixed"]
+Law = Literal["impedance", "hybrid"]
+ESTIMATORS: tuple[str, ...] = ("vision", "fused", "fixed")
+LAWS: tuple[str, ...] = ("impedance", "hybrid")
+
+
+class ArmControllerSpecError(ValueError):
+    """An :class:`ArmControllerSpec` or :class:`ArmSensingInfo` field is out of range."""
+
+
+class ArmControllerError(ValueError):
+    """Invalid arguments to :class:`ArmController` (shapes, reference type): a caller bug."""
+
+
+def _check_number(name: str, value: object, lo: float, hi: float, lo_open: bool = False) -> None:
+    ok = (
+        is_finite_real(value)
+        and (float(value) > lo if lo_open else float(value) >= lo)  # type: ignore[arg-type]
+        and float(value) <= hi  # type: ignore[arg-type]
+    )
+    if not ok:
+        bracket = "(" if lo_open else "["
+        raise ArmControllerSpecError(f"{name}={value!r}: must be a number in {bracket}{lo}, {hi}]")
+
+
+def _check_type(name: str, value: object, kind: type) -> None:
+    if not isinstance(value, kind):
+        raise ArmControllerSpecError(f"{name}={value!r}: must be a {kind.__name__}")
+
+
+@dataclass(frozen=True)
+class ArmControllerSpec:
+    """Rates, gains and modes of :class:`ArmController` (see the module docstring).
+
+    ``control_hz`` (Hz, [100, 20000]) fixes the step ``dt``; ``camera_hz`` (Hz, (0,
+    control_hz]) the EKF rate. ``estimator``: ``"vision" | "fused" | "fixed"``. ``law``:
+    ``"impedance" | "hybrid"``. ``contact_threshold_n`` (N, (0, 1000]). ``contact_stiffness_npm``
+    (N/m, [100, 1e8] or None = rigid): the surface stiffness the fused filter assumes;
+    ``contact_gate_rad`` (rad, (0, π]): a contact measurement whose normal is further than this
+    from the predicted one is not fused (impacts, friction, a start-up reading).
+    ``plan_smoothing_s`` (s, [0, 10]; 0 = none). ``normal_force_n`` (N, [0, 1000]): the hybrid
+    law's pressing force; ``hybrid_blend_s`` (s, (0, 10]). ``avoidance`` (None = off),
+    ``avoidance_return_per_s`` (1/s, [0, 100]), ``avoidance_blend_m`` (m, (0, 1]),
+    ``avoidance_max_speed_m_s`` (m/s, (0, 10]).
+    """
+
+    control_hz: float = 1000.0
+    camera_hz: float = 26.0
+    impedance: ImpedanceGains = field(default_factory=ImpedanceGains)
+    tracking: TrackingGains = field(default_factory=TrackingGains)
+    inverse_dynamics: InverseDynamicsConfig = field(
+        default_factory=lambda: InverseDynamicsConfig(null_damping=10.0)
+    )
+    estimator: Estimator = "vision"
+    ekf: PoseEkfSpec = field(default_factory=PoseEkfSpec)
+    contact_threshold_n: float = 2.0
+    contact_stiffness_npm: float | None = None
+    contact_gate_rad: float = 0.5
+    plan_smoothing_s: float = 0.2
+    law: Law = "impedance"
+    hybrid: HybridGains = field(default_factory=HybridGains)
+    normal_force_n: float = 40.0
+    hybrid_blend_s: float = 0.2
+    avoidance: AvoidanceSpec | None = None
+    avoidance_return_per_s: float = 1.0
+    avoidance_blend_m: float = 0.02
+    avoidance_max_speed_m_s: float = 0.25
+
+    def __post_init__(self) -> None:
+        _check_number("control_hz", self.control_hz, 100.0, 20000.0)
+        _check_number("camera_hz", self.camera_hz, 0.0, float(self.control_hz), lo_open=True)
+        _check_type("impedance", self.impedance, ImpedanceGains)
+        _check_type("tracking", self.tracking, TrackingGains)
+        _check_type("inverse_dynamics", self.inverse_dynamics, InverseDynamicsConfig)
+        _check_type("ekf", self.ekf, PoseEkfSpec)
+        _check_type("hybrid", self.hybrid, HybridGains)
+        if self.estimator not in ESTIMATORS:
+            raise ArmControllerSpecError(
+                f"estimator={self.estimator!r}: must be one of {', '.join(ESTIMATORS)}"
+            )
+        if self.law not in LAWS:
+            raise ArmControllerSpecError(f"law={self.law!r}: must be one of {', '.join(LAWS)}")
+        _check_number("contact_threshold_n", self.contact_threshold_n, 0.0, 1000.0, lo_open=True)
+        if self.contact_stiffness_npm is not None:
+            _check_number("contact_stiffness_npm", self.contact_stiffness_npm, 100.0, 1e8)
+        _check_number("contact_gate_rad", self.contact_gate_rad, 0.0, math.pi, lo_open=True)
+        _check_number("plan_smoothing_s", self.plan_smoothing_s, 0.0, 10.0)
+        _check_number("normal_force_n", self.normal_force_n, 0.0, 1000.0)
+        _check_number("hybrid_blend_s", self.hybrid_blend_s, 0.0, 10.0, lo_open=True)
+        if self.avoidance is not None:
+            _check_type("avoidance", self.avoidance, AvoidanceSpec)
+        _check_number("avoidance_return_per_s", self.avoidance_return_per_s, 0.0, 100.0)
+        _check_number("avoidance_blend_m", self.avoidance_blend_m, 0.0, 1.0, lo_open=True)
+        _check_number(
+            "avoidance_max_speed_m_s", self.avoidance_max_speed_m_s, 0.0, 10.0, lo_open=True
+        )
+
+    @property
+    def dt_s(self) -> float:
+        """Control period (s)."""
+        return 1.0 / self.control_hz
+
+
+class ArmSensing(Protocol):
+    """What the controller reads from an arm world (:class:`common.sim.arm.ArmWorld` has it).
+
+    State reads refer to the last completed physics step; shapes and frames as in
+    :mod:`common.sim.arm`.
+    """
+
+    def joint_positions(self) -> Array: ...
+    def joint_velocities(self) -> Array: ...
+    def mass_matrix(self) -> Array: ...
+    def tool_jacobian(self) -> Array: ...
+    def jdot_qdot(self) -> Array: ...
+    def bias_torques(self) -> Array: ...
+    def tool_pose(self) -> Array: ...
+    def tool_twist(self) -> Array: ...
+    def ft_raw(self) -> Array: ...
+    def sensor_pose(self) -> Array: ...
+    def landmark_features(self, rng: np.random.Generator) -> tuple[Array, NDArray[np.intp]]: ...
+    def link_capsules(self) -> list[tuple[Array, Array, float]]: ...
+    def capsule_links(self) -> tuple[int, ...]: ...
+    def point_jacobian(self, link_index: int, point_w: Sequence[float] | Array) -> Array: ...
+    def camera_pose_told(self) -> Array: ...
+
+    @property
+    def camera_told(self) -> PinholeCamera: ...
+    @property
+    def landmarks_o(self) -> Array: ...
+    @property
+    def tool_load(self) -> ToolLoad: ...
+    @property
+    def gravity_w(self) -> Array: ...
+    @property
+    def joint_damping_nms(self) -> float: ...
+
+
+@dataclass(frozen=True, eq=False)
+class ArmSensingInfo:
+    """The static knowledge the controller is given about its world.
+
+    ``camera`` and ``g_wc``: the *told* camera intrinsics and pose; ``landmarks_o`` (n, 3) m;
+    ``tool_load`` for weight compensation; ``gravity_w`` (3,) m/s²; ``joint_damping_nms``
+    (N·m·s/rad) compensated as part of ``n(q, q̇)``; ``surface_normal_o`` the contacted plane's
+    outward unit normal in the object frame (through the object origin).
+    """
+
+    camera: PinholeCamera
+    g_wc: Array
+    landmarks_o: Array
+    tool_load: ToolLoad
+    gravity_w: Array = field(default_factory=lambda: np.array(STANDARD_GRAVITY_W))
+    joint_damping_nms: float = 0.0
+    surface_normal_o: Array = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+
+    def __post_init__(self) -> None:
+        _check_type("camera", self.camera, PinholeCamera)
+        _check_type("tool_load", self.tool_load, ToolLoad)
+        g = np.array(self.g_wc, dtype=float)
+        if g.shape != (4, 4) or not np.all(np.isfinite(g)):
+            raise ArmControllerSpecError(f"g_wc of shape {g.shape}: must be a finite 4x4 pose")
+        lm = np.array(self.landmarks_o, dtype=float)
+        if lm.ndim != 2 or lm.shape[1] != 3 or lm.shape[0] < 1 or not np.all(np.isfinite(lm)):
+            raise ArmControllerSpecError(f"landmarks_o of shape {lm.shape}: must be finite (n, 3)")
+        grav = np.array(self.gravity_w, dtype=float).reshape(-1)
+        if grav.shape != (3,) or not np.all(np.isfinite(grav)):
+            raise ArmControllerSpecError(f"gravity_w={self.gravity_w!r}: must be 3 finite numbers")
+        _check_number("joint_damping_nms", self.joint_damping_nms, 0.0, 100.0)
+        n = np.array(self.surface_normal_o, dtype=float).reshape(-1)
+        if n.shape != (3,) or not np.all(np.isfinite(n)) or not float(np.linalg.norm(n)) > 1e-9:
+            raise ArmControllerSpecError(
+                f"surface_normal_o={self.surface_normal_o!r}: must be a finite non-zero 3-vector"
+            )
+        object.__setattr__(self, "g_wc", g)
+        object.__setattr__(self, "landmarks_o", lm)
+        object.__setattr__(self, "gravity_w", grav)
+        object.__setattr__(self, "joint_damping_nms", float(self.joint_damping_nms))
+        object.__setattr__(self, "surface_normal_o", n / np.linalg.norm(n))
+
+    @classmethod
+    def from_sensing(
+        cls, world: ArmSensing, surface_normal_o: Sequence[float] = (0, 0, 1)
+    ) -> ArmSensingInfo:
+        """What ``world`` tells: its told camera and pose, landmarks, tool load, gravity and
+        joint damping."""
+        return cls(
+            camera=world.camera_told,
+            g_wc=world.camera_pose_told(),
+            landmarks_o=world.landmarks_o,
+            tool_load=world.tool_load,
+            gravity_w=world.gravity_w,
+            joint_damping_nms=world.joint_damping_nms,
+            surface_normal_o=np.asarray(surface_normal_o, dtype=float),
+        )
+
+
+# ------------------------------------------------------------------------ pure helpers
+
+
+def contact_wrench_world(
+    ft_raw: Array, g_ws: Array, g_wt: Array, load: ToolLoad, gravity_w: Array
+) -> Array:
+    """Weight-compensated contact wrench ``h = [f; μ]`` (6,): exerted by the environment on the
+    tool, world axes, moment about the tool tip ``g_wt``'s origin (N, N·m)."""
+    R_ws = g_ws[:3, :3]
+    h_s = compensate_tool_weight(ft_raw, R_ws, load, gravity_w)
+    f = R_ws @ h_s[:3]
+    mu_sensor = R_ws @ h_s[3:]
+    # about the tip: μ_t = μ_s + (p_s - p_t) × f
+    mu_tip = mu_sensor + cross(g_ws[:3, 3] - g_wt[:3, 3], f)
+    return np.concatenate([f, mu_tip])
+
+
+def object_to_world(state_o: FrameState, g_wo: Array, q_wo: Array | None = None) -> FrameState:
+    """A frame given in the (static) object frame, expressed in the world through ``g_wo``
+    (``q_wo``: its rotation's quaternion, if the caller has it)."""
+    R = g_wo[:3, :3]
+    q = rotation_quaternion(R) if q_wo is None else q_wo
+    return FrameState.unchecked(
+        R @ state_o.p + g_wo[:3, 3],
+        unit(quat_multiply(q, state_o.q)),
+        R @ state_o.v,
+        R @ state_o.omega,
+        R @ state_o.a,
+        R @ state_o.alpha,
+    )
+
+
+def plan_to_world(plan: ObjectFramePlan, t_s: float, g_wo: Array, q_wo: Array) -> FrameState:
+    """``plan.sample(t_s, g_wo)`` for a caller that has ``q_wo`` (no matrix logarithm)."""
+    R = g_wo[:3, :3]
+    p, v, a = plan.path.sample(t_s)
+    zero = np.zeros(3)
+    q = unit(quat_multiply(q_wo, plan.q_ot))
+    return FrameState.unchecked(R @ p + g_wo[:3, 3], q, R @ v, zero, R @ a, zero)
+
+
+def rotation_quaternion(R: Array) -> Array:
+    """Unit quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix, Shepperd's method: the
+    same result as :func:`common.quaternion.quat_from_matrix` without its matrix logarithm
+    (this runs every control tick)."""
+    m00, m01, m02 = float(R[0, 0]), float(R[0, 1]), float(R[0, 2])
+    m10, m11, m12 = float(R[1, 0]), float(R[1, 1]), float(R[1, 2])
+    m20, m21, m22 = float(R[2, 0]), float(R[2, 1]), float(R[2, 2])
+    trace = m00 + m11 + m22
+    # divide by the largest of the four candidates: no cancellation near any half turn
+    if trace >= m00 and trace >= m11 and trace >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
+        q = [0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s]
+    elif m00 >= m11 and m00 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        q = [(m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s]
+    elif m11 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 0.0))
+        q = [(m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s]
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 0.0))
+        q = [(m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s]
+    out = np.array(q)
+    if out[0] < 0.0:
+        out = -out
+    return unit(out)
+
+
+class ContactDetector:
+    """``|f| > threshold`` enters contact, ``|f| < threshold/2`` leaves it (hysteresis)."""
+
+    def __init__(self, threshold_n: float) -> None:
+        self.threshold_n = float(threshold_n)
+        self.in_contact = False
+
+    def update(self, force_w: Array) -> bool:
+        """New flag for the force (3,) N on the tool."""
+        norm = math.sqrt(float(force_w @ force_w))
+        if self.in_contact:
+            self.in_contact = norm >= 0.5 * self.threshold_n
+        else:
+            self.in_contact = norm > self.threshold_n
+        return self.in_contact
+
+
+class ObjectEstimate:
+    """The EKF (or a fixed pose) run at the camera rate, and its smoothed copy for planning."""
+
+    def __init__(
+        self,
+        spec: ArmControllerSpec,
+        info: ArmSensingInfo,
+        g_wo_initial: Array,
+        rng: np.random.Generator,
+    ) -> None:
+        g = np.array(g_wo_initial, dtype=float)
+        if g.shape != (4, 4) or not np.all(np.isfinite(g)):
+            raise ArmControllerError(f"g_wo_initial of shape {g.shape}: must be a finite 4x4 pose")
+        self.spec = spec
+        self.info = info
+        self._rng = rng
+        self.ekf: ObjectPoseEkf | None = None
+        if spec.estimator != "fixed":
+            self.ekf = ObjectPoseEkf(
+                spec.ekf, info.landmarks_o, info.surface_normal_o, info.camera, info.g_wc,
+                state_from_pose(g),
+            )  # fmt: skip
+        w0 = state_from_pose(g)
+        self._g_wo = pose_from_state(w0)  # re-orthonormalised
+        self._g_wo.setflags(write=False)  # handed out in every command
+        self._q_wo = unit(w0[3:7])
+        self._p_plan = self._g_wo[:3, 3].copy()
+        self._q_plan = self._q_wo.copy()
+        self._g_plan = self._g_wo.copy()
+        self._g_plan.setflags(write=False)
+        self._settled = True  # the planning copy equals the estimate
+        self._period = 1.0 / spec.camera_hz
+        self._t_next = -math.inf
+        self._t_last: float | None = None
+        self.updates = 0
+
+    @property
+    def g_wo(self) -> Array:
+        """Latest estimate ``g_wo`` (4x4)."""
+        return self._g_wo
+
+    @property
+    def g_plan(self) -> Array:
+        """Smoothed estimate the plan is mapped through (4x4)."""
+        return self._g_plan
+
+    @property
+    def q_plan(self) -> Array:
+        """Unit quaternion of :attr:`g_plan`'s rotation."""
+        return self._q_plan
+
+    def due(self, t_s: float) -> bool:
+        """True when a camera frame is due at ``t_s``."""
+        return self.ekf is not None and t_s >= self._t_next
+
+    def update(self, t_s: float, world: ArmSensing, contact: ContactMeasurement | None) -> None:
+        """Predict to ``t_s`` and fuse the frame (and ``contact`` if given)."""
+        assert self.ekf is not None
+        if self._t_last is not None and t_s > self._t_last:
+            self.ekf.predict(t_s - self._t_last)
+        self._t_last = t_s
+        # deadline-based: frames stay on the camera's grid whatever the control jitter
+        self._t_next = t_s + self._period if self._t_next == -math.inf else self._t_next
+        while self._t_next <= t_s:
+            self._t_next += self._period
+        pixels, ids = world.landmark_features(self._rng)
+        self.ekf.update(pixels, ids, contact if self.spec.estimator == "fused" else None)
+        w = self.ekf.state
+        self._g_wo = pose_from_state(w)
+        self._g_wo.setflags(write=False)  # handed out in every command
+        self._q_wo = unit(w[3:7])
+        self._settled = False
+        self.updates += 1
+
+    def smooth(self, dt_s: float) -> None:
+        """Advance the planning copy one control period towards the estimate."""
+        if self._settled:
+            return
+        tau = self.spec.plan_smoothing_s
+        alpha = 1.0 if tau <= 0.0 else min(1.0, dt_s / tau)
+        target_q = self._q_wo
+        if float(target_q @ self._q_plan) < 0.0:
+            target_q = -target_q
+        self._p_plan = self._p_plan + alpha * (self._g_wo[:3, 3] - self._p_plan)
+        self._q_plan = unit(self._q_plan + alpha * (target_q - self._q_plan))
+        # once within 1e-12 of the estimate (a fixed pose, or between rare updates) the copy
+        # snaps to it and stops changing until the next update
+        dp = self._g_wo[:3, 3] - self._p_plan
+        dq = target_q - self._q_plan
+        if float(dp @ dp) < 1e-24 and float(dq @ dq) < 1e-24:
+            self._p_plan, self._q_plan = self._g_wo[:3, 3].copy(), target_q.copy()
+            self._settled = True
+        self._g_plan = make_pose(quat_to_matrix(self._q_plan), self._p_plan)
+        self._g_plan.setflags(write=False)
+
+
+@dataclass(frozen=True, eq=False)
+class AvoidanceInfo:
+    """Skeleton avoidance at one tick: ``min_distance_m`` (robot-human surface distance, inf
+    without a human), ``active`` (some point inside ``d_ref``), the path ``offset_m`` (3,) and
+    its rate ``offset_rate_m_s`` (3,), world."""
+
+    min_distance_m: float
+    active: bool
+    offset_m: Array
+    offset_rate_m_s: Array
+
+
+class AvoidanceOffset:
+    """The reference-path offset and null-space velocity of the module docstring (step 5)."""
+
+    def __init__(self, spec: ArmControllerSpec, dof: int) -> None:
+        self.spec = spec
+        self.dof = dof
+        self.offset = np.zeros(3)
+        self.rate = np.zeros(3)
+
+    def step(
+        self, dt_s: float, world: ArmSensing, J_tool: Array, human: Sequence[Capsule]
+    ) -> tuple[Array | None, AvoidanceInfo]:
+        """Advance the offset by ``dt_s``; the joint-velocity reference (or None) and info."""
+        av = self.spec.avoidance
+        d_min = math.inf
+        qdot_rep: Array | None = None
+        u = np.zeros(3)
+        active = False
+        if human:  # distances are monitored even with avoidance off
+            robot = [Capsule(a, b, r) for a, b, r in world.link_capsules()]
+            links = world.capsule_links()
+            proximities = closest_proximities(robot, human)
+            d_min = min(prox.distance_m for prox in proximities)
+        if av is not None and human:
+            jacobians: list[Array] = []
+            velocities: list[Array] = []
+            for prox in proximities:
+                v = repulsive_velocity(prox, av.d_ref_m, av.gain_per_s)
+                if v.any():
+                    jacobians.append(
+                        world.point_jacobian(links[prox.robot_index], prox.robot_point)
+                    )
+                    velocities.append(v)
+            if velocities:
+                active = True
+                qdot_rep = joint_velocity_for_repulsion(
+                    jacobians, velocities, av.damping_m, n_joints=self.dof
+                )
+                u = J_tool[:3] @ qdot_rep
+                speed = math.sqrt(float(u @ u))
+                limit = self.spec.avoidance_max_speed_m_s
+                if speed > limit:  # one factor for both parts keeps them consistent
+                    qdot_rep = qdot_rep * (limit / speed)
+                    u = u * (limit / speed)
+        if av is not None:
+            a = min(1.0, max(0.0, (av.d_ref_m - d_min) / self.spec.avoidance_blend_m))
+        else:
+            a = 0.0
+        self.rate = u - self.spec.avoidance_return_per_s * (1.0 - a) * self.offset
+        self.offset = self.offset + dt_s * self.rate
+        info = AvoidanceInfo(d_min, active, self.offset.copy(), self.rate.copy())
+        return qdot_rep, info
+
+
+# ------------------------------------------------------------------------ the controller
+
+
+@dataclass(frozen=True, eq=False)
+class ArmCommand:
+    """Output of one :meth:`ArmController.step` (world frame, SI units).
+
+    ``tau`` (7,) N·m to hold over the next physics step; ``planned`` the reference frame
+    (avoidance offset included) and ``compliant`` the impedance's compliant frame; ``h_w`` the
+    compensated contact wrench (env on tool, about the tip); ``in_contact``; ``g_wo`` the latest
+    object estimate and ``g_wo_plan`` its smoothed copy the plan used; ``avoidance``;
+    ``hybrid_weight`` (0 = impedance torque, 1 = hybrid); ``ekf_updated``; ``step_us`` (this
+    step's compute time) and ``ekf_us`` (EKF predict + update time, None without a frame).
+    """
+
+    tau: Array
+    planned: FrameState
+    compliant: FrameState
+    h_w: Array
+    in_contact: bool
+    g_wo: Array
+    g_wo_plan: Array
+    avoidance: AvoidanceInfo
+    hybrid_weight: float
+    ekf_updated: bool
+    step_us: float
+    ekf_us: float | None
+
+
+Reference = ObjectFramePlan | FrameState
+
+
+class ArmController:
+    """Per-tick controller of the slave arm (module docstring). ``rng`` draws the camera's
+    pixel noise through ``world.landmark_features``; ``timer`` returns nanoseconds.
+
+    Loop per control period: ``cmd = ctl.step(t, world, reference, ...)``, then
+    ``world.set_joint_torques(cmd.tau)`` and ``world.step()``; the world's readings must be
+    those of the last physics step (step the world once before the first call, or the F/T
+    sensor has no sample yet).
+    """
+
+    def __init__(
+        self,
+        spec: ArmControllerSpec,
+        info: ArmSensingInfo,
+        g_wo_initial: Array,
+        rng: np.random.Generator,
+        *,
+        dof: int = 7,
+        timer: Callable[[], int] = time.perf_counter_ns,
+    ) -> None:
+        _check_type("spec", spec, ArmControllerSpec)
+        _check_type("info", info, ArmSensingInfo)
+        self.spec = spec
+        self.info = info
+        self.dof = int(dof)
+        self._timer = timer
+        self.estimate = ObjectEstimate(spec, info, g_wo_initial, rng)
+        self.impedance = ImpedanceFilter(spec.impedance)
+        self.motion = CartesianMotionController(spec.tracking, spec.inverse_dynamics)
+        self.hybrid = HybridForceMotionController(spec.hybrid, spec.inverse_dynamics)
+        self.contact = ContactDetector(spec.contact_threshold_n)
+        self.avoidance = AvoidanceOffset(spec, self.dof)
+        self._hybrid_weight = 0.0
+        self.contacts_gated = 0  # contact measurements refused by the normal gate
+
+    @property
+    def ekf(self) -> ObjectPoseEkf | None:
+        """The pose filter (None with ``estimator="fixed"``)."""
+        return self.estimate.ekf
+
+    def _planned(self, t_s: float, reference: Reference) -> FrameState:
+        g, q = self.estimate.g_plan, self.estimate.q_plan
+        if isinstance(reference, ObjectFramePlan):
+            return plan_to_world(reference, t_s, g, q)
+        if isinstance(reference, FrameState):
+            return object_to_world(reference, g, q)
+        raise ArmControllerError(
+            f"reference={reference!r}: must be an ObjectFramePlan or a FrameState (object frame)"
+        )
+
+    def _contact_measurement(self, h_w: Array, tip_w: Array) -> ContactMeasurement | None:
+        f = h_w[:3]
+        norm = math.sqrt(float(f @ f))
+        n_pred = self.estimate.g_wo[:3, :3] @ self.info.surface_normal_o
+        if not norm > 0.0 or float(f @ n_pred) < norm * math.cos(self.spec.contact_gate_rad):
+            self.contacts_gated += 1
+            return None
+        k_e = self.spec.contact_stiffness_npm
+        if k_e is not None:
+            # the tip sank |f|/K_e into the surface along the normal f/|f|: undo it
+            tip_w = tip_w + f / k_e
+        return ContactMeasurement(force_w=f.copy(), tip_w=tip_w.copy())
+
+    def step(
+        self,
+        t_s: float,
+        world: ArmSensing,
+        reference: Reference,
+        wrench_extra: Array | None = None,
+        human: Sequence[Capsule] = (),
+    ) -> ArmCommand:
+        """One control period at time ``t_s`` (s): read ``world``, estimate, control.
+
+        ``reference``: a plan in the object frame sampled at ``t_s``, or a frame in the object
+        frame. ``wrench_extra`` (6,): added to the contact wrench in the impedance (N, N·m,
+        world, on the tool about the tip). ``human``: the tracked human's capsules (world).
+        """
+        t0 = self._timer()
+        spec = self.spec
+        dt = spec.dt_s
+        g_wt = world.tool_pose()
+        h_w = contact_wrench_world(
+            world.ft_raw(), world.sensor_pose(), g_wt, self.info.tool_load, self.info.gravity_w
+        )
+        in_contact = self.contact.update(h_w[:3])
+
+        ekf_us: float | None = None
+        est = self.estimate
+        if est.due(t_s):
+            t_e = self._timer()
+            contact = self._contact_measurement(h_w, g_wt[:3, 3]) if in_contact else None
+            est.update(t_s, world, contact)
+            ekf_us = (self._timer() - t_e) * 1e-3
+        est.smooth(dt)
+        g_plan = est.g_plan
+
+        J = world.tool_jacobian()
+        qdot = world.joint_velocities()
+        qdot_ref, av_info = self.avoidance.step(dt, world, J, human)
+        planned = self._planned(t_s, reference)
+        if self.avoidance.offset.any() or self.avoidance.rate.any():
+            planned = FrameState.unchecked(
+                planned.p + self.avoidance.offset, planned.q, planned.v + self.avoidance.rate,
+                planned.omega, planned.a, planned.alpha,
+            )  # fmt: skip
+
+        arm = ArmState(
+            qdot=qdot,
+            B=world.mass_matrix(),
+            J=J,
+            jdot_qdot=world.jdot_qdot(),
+            n=world.bias_torques() + self.info.joint_damping_nms * qdot,
+            p_t=g_wt[:3, 3],
+            q_t=rotation_quaternion(g_wt[:3, :3]),
+        )
+        compliant = self.impedance.step(dt, planned, h_w, wrench_extra)
+        tau = self.motion.torque(compliant, arm, qdot_ref=qdot_ref, wrench_measured=h_w)
+
+        if spec.law == "hybrid":
+            tau = self._blend_hybrid(dt, tau, in_contact, planned, arm, h_w, g_plan, qdot_ref)
+
+        step_us = (self._timer() - t0) * 1e-3
+        return ArmCommand(
+            tau=tau,
+            planned=planned,
+            compliant=compliant,
+            h_w=h_w,
+            in_contact=in_contact,
+            g_wo=est.g_wo,
+            g_wo_plan=g_plan,
+            avoidance=av_info,
+            hybrid_weight=self._hybrid_weight,
+            ekf_updated=ekf_us is not None,
+            step_us=step_us,
+            ekf_us=ekf_us,
+        )
+
+    def _blend_hybrid(
+        self,
+        dt: float,
+        tau_impedance: Array,
+        in_contact: bool,
+        planned: FrameState,
+        arm: ArmState,
+        h_w: Array,
+        g_plan: Array,
+        qdot_ref: Array | None,
+    ) -> Array:
+        """``(1 - β) τ_impedance + β τ_hybrid`` with β ramping towards the contact flag."""
+        rate = dt / self.spec.hybrid_blend_s
+        previous = self._hybrid_weight
+        target = 1.0 if in_contact else 0.0
+        beta = min(previous + rate, target) if target > previous else max(previous - rate, target)
+        self._hybrid_weight = beta
+        if beta <= 0.0:
+            return tau_impedance
+        if previous <= 0.0:
+            self.hybrid.reset()  # a fresh contact starts from an empty integral
+        R_ws = surface_rotation(g_plan[:3, :3], self.info.surface_normal_o)
+        cmd = self.hybrid.command(dt, R_ws, planned, arm, h_w, self.spec.normal_force_n)
+        tau_hybrid = task_torque(arm, cmd, self.spec.inverse_dynamics, qdot_ref)
+        out: Array = (1.0 - beta) * tau_impedance + beta * tau_hybrid
+        return out

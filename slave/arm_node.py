@@ -1,0 +1,304 @@
+"""The slave as paper B's arm: teleoperated interaction control with force reflection.
+
+The arm (``common.sim.arm``) touches a compliant surface whose pose it estimates with the EKF
+(``common.pose_ekf``: vision, and in contact the force sensor's normal and the tip position);
+a tracked human may stand next to it (``[human]``, skeleton avoidance). Per control period
+(``[arm] control_hz``, 1 kHz) :class:`common.arm_controller.ArmController` turns a reference
+and an extra wrench into joint torques. Teleoperation enters through that extra wrench:
+
+* The impedance's spring is off (``[arm] K_p = 0``): its compliant frame c is an admittance
+  ``M_p Δp̈ + D_p Δṗ = h + f_coupling`` driven by the measured contact force ``h`` and the
+  bilateral coupling force, and the arm's inner loop tracks c. So the compliant frame is the
+  "slave robot" the coupling laws see, with mass ``M_p`` and local damping ``D_p``; at rest
+  ``f_coupling = -h``, and the delay-robust coupling reflects ``h`` to the operator.
+* Channel coordinates (those of ``common.control``, ``q = -p_co``) of the compliant frame:
+  ``q = q_0 + s R_map (p_c^o - p_home^o)``, with ``p_c^o`` the compliant frame's position in
+  the *estimated* object frame, ``p_home^o = [arm] tool_home_o``, ``s = [arm] motion_scale``,
+  ``R_map`` the half turn about x (so the master's "towards its target", +q_z, presses the tool
+  into the surface, -z_o) and ``q_0 = -[initial] master_p_co`` (both sides start coupled at
+  rest). Forces map with the transpose so power is preserved:
+  ``f_w = s R_wo R_mapᵀ f_q`` and ``f_q = R_map R_ow f_w / s``.
+* The tool's orientation is not teleoperated: it holds its start orientation relative to the
+  estimated surface (rotational impedance ``K_o``); the node reports ``[initial]
+  slave_zeta_co`` as its attitude, so the master keeps its own.
+
+The supervisor's hold works unchanged: in ``hold`` the endpoint's hold spring-damper (not the
+coupling) drives the compliant frame. Telemetry rows carry the channel columns every node has
+and the arm's own (tool and compliant positions, contact wrench, normal force, the EKF's
+plane errors, human distance, timings).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from common.arm_controller import (
+    ArmCommand,
+    ArmController,
+    ArmControllerSpec,
+    ArmSensing,
+    ArmSensingInfo,
+    rotation_quaternion,
+)
+from common.config import ConfigError, Scenario
+from common.control import RobotState
+from common.endpoint import CouplingEndpoint
+from common.ft_sensor import FtNoise
+from common.geometry import Array, rotx
+from common.human_stream import HumanInput
+from common.impedance import ImpedanceGains
+from common.models import Wrench
+from common.node import CameraSnapshot, EndpointNode, NodeCounters, TelemetrySink
+from common.skeleton import AvoidanceSpec
+from common.trajectory import FrameState
+
+if TYPE_CHECKING:
+    from common.sim.arm import ArmWorldSpec
+
+R_MAP = rotx(math.pi)  # object-frame displacement -> channel coordinates (see the docstring)
+
+
+def arm_world_spec(scenario: Scenario) -> ArmWorldSpec:
+    """The :class:`common.sim.arm.ArmWorldSpec` of ``[arm]`` (imports PyBullet)."""
+    from dataclasses import replace
+
+    from common.sim.arm import ArmSpecError, ArmWorldSpec, CameraSpec, SurfaceSpec
+
+    arm = scenario.arm
+    try:
+        return ArmWorldSpec(
+            physics_hz=scenario.run.physics_hz,
+            base_position_m=arm.base_position_m,
+            surface=replace(
+                SurfaceSpec(),
+                position_m=arm.surface_position_m,
+                rotvec_rad=arm.surface_rotvec_rad,
+                stiffness_npm=arm.surface_stiffness_npm,
+                damping_nspm=arm.surface_damping_nspm,
+            ),
+            camera=replace(
+                CameraSpec(),
+                pixel_noise_px=arm.camera_pixel_noise_px,
+                pose_error_translation_m=arm.camera_error_translation_m,
+                pose_error_rotvec_rad=arm.camera_error_rotvec_rad,
+                focal_error_rel=arm.camera_error_focal_rel,
+            ),
+            ft_noise=FtNoise(arm.ft_force_noise_n, arm.ft_torque_noise_nm),
+        )
+    except ArmSpecError as exc:
+        raise ConfigError(f"arm: {exc}") from exc
+
+
+def arm_controller_spec(scenario: Scenario) -> ArmControllerSpec:
+    """The controller of ``[arm]`` and ``[avoidance]``."""
+    arm, av = scenario.arm, scenario.avoidance
+    avoidance = (
+        AvoidanceSpec(d_ref_m=av.d_ref_m, gain_per_s=av.gain_per_s, damping_m=av.damping_m)
+        if av.enabled
+        else None
+    )
+    return ArmControllerSpec(
+        control_hz=arm.control_hz,
+        camera_hz=arm.camera_hz,
+        impedance=ImpedanceGains(
+            M_p=arm.M_p, D_p=arm.D_p, K_p=arm.K_p, M_o=arm.M_o, D_o=arm.D_o, K_o=arm.K_o
+        ),
+        estimator=arm.estimator,  # type: ignore[arg-type]
+        contact_stiffness_npm=arm.surface_stiffness_npm,
+        avoidance=avoidance,
+    )
+
+
+class ArmWorldLike(ArmSensing, Protocol):
+    """What this node needs of a world (``common.sim.arm.ArmWorld`` has it)."""
+
+    @property
+    def time_s(self) -> float: ...
+
+    def surface_pose(self) -> Array: ...
+
+    def gravity_torques(self) -> Array: ...
+
+    def set_joint_torques(self, tau: Array) -> None: ...
+
+    def step(self, n: int = 1) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class ArmSlaveNode(EndpointNode):
+    """The slave node with paper B's arm. Owns its world; call :meth:`close` when done."""
+
+    def __init__(
+        self,
+        sid: str,
+        scenario: Scenario,
+        world: ArmWorldLike,
+        wall_clock: Callable[[], float],
+        telemetry: TelemetrySink | None = None,
+    ) -> None:
+        arm, run = scenario.arm, scenario.run
+        if run.physics_hz / arm.control_hz != round(run.physics_hz / arm.control_hz):
+            raise ConfigError(
+                f"arm.control_hz = {arm.control_hz}: run.physics_hz = {run.physics_hz} must be "
+                "an integer multiple of it"
+            )
+        self.role, self.peer_role = "slave", "master"
+        self.scenario = scenario
+        self.world = world
+        self._wall = wall_clock
+        self._telemetry = telemetry
+        self.dt_s = 1.0 / arm.control_hz
+        self.substeps = round(run.physics_hz / arm.control_hz)
+        self.telemetry_period_s = 1.0 / run.telemetry_hz
+        self._next_row_s = 0.0
+        self._scale = arm.motion_scale
+        self._home_o = np.array(arm.tool_home_o, dtype=float)
+        self._q0 = -np.array(scenario.initial.master_p_co, dtype=float)
+        self._zeta = np.array(scenario.initial.slave_zeta_co, dtype=float)
+        w = self.world
+        # One physics step holding the arm against gravity before anything reads the F/T
+        # sensor: before its first step PyBullet reports no sensor wrench, which after the
+        # tool-weight compensation reads as a 2.9 N contact (and moved the EKF by cm).
+        w.set_joint_torques(w.gravity_torques())
+        w.step(1)
+        self._t0_s = w.time_s  # node time starts after that settling step
+        g_wo0 = w.surface_pose()  # the setup's nominal surface pose: the EKF's prior
+        rng = np.random.default_rng([run.seed, 3])
+        self.controller = ArmController(
+            arm_controller_spec(scenario), ArmSensingInfo.from_sensing(w), g_wo0, rng
+        )
+        # hold the start orientation relative to the surface; start at home
+        R_ot = g_wo0[:3, :3].T @ w.tool_pose()[:3, :3]
+        self.reference = FrameState(self._home_o, rotation_quaternion(R_ot))
+        self.human = HumanInput()
+        self.counters = NodeCounters()
+        self.camera_snapshots: list[CameraSnapshot] = []
+        self._own = self._channel_state(self.controller.estimate.g_plan, None)
+        M_p, M_o = arm.M_p, arm.M_o
+        self.endpoint = CouplingEndpoint(
+            "slave",
+            sid,
+            scenario,
+            M_p[0] / self._scale**2,
+            (M_o[0], M_o[1], M_o[2]),
+            arm.control_hz,
+            wall_clock,
+            self._own,
+        )
+        self.last_command: ArmCommand | None = None
+        self._external = Wrench(np.zeros(3), np.zeros(3))
+
+    @property
+    def t_s(self) -> float:
+        """Node time (s): physics time since the settling step."""
+        return self.world.time_s - self._t0_s
+
+    @property
+    def status_p_co(self) -> Array:
+        return self._own.p_co
+
+    def side_inputs(self) -> Mapping[str, Callable[[object, float], object]]:
+        """Streams besides the peer's state this node takes (``teleop/<sid>/<name>``)."""
+        return {"human": self.human.deliver}
+
+    def _channel_state(self, g_wo: Array, cmd: ArmCommand | None) -> RobotState:
+        """Channel coordinates of the compliant frame (the home pose before the first tick)."""
+        R_ow = g_wo[:3, :3].T
+        if cmd is None:
+            p_o, v_w = self._home_o, np.zeros(3)
+        else:
+            p_o, v_w = R_ow @ (cmd.compliant.p - g_wo[:3, 3]), cmd.compliant.v
+        q = self._q0 + self._scale * (R_MAP @ (p_o - self._home_o))
+        qdot = self._scale * (R_MAP @ (R_ow @ v_w))
+        return RobotState(-q, self._zeta, qdot, np.zeros(3))
+
+    def tick(self) -> bytes:
+        """One control period; returns the encoded outgoing state message."""
+        t = self.t_s
+        own = self._own
+        control = self.endpoint.control(own, self.dt_s)
+        g_plan = self.controller.estimate.g_plan
+        R_wo = g_plan[:3, :3]
+        f_w = self._scale * (R_wo @ (R_MAP.T @ control.force))
+        extra = np.concatenate([f_w, np.zeros(3)])
+        cmd = self.controller.step(t, self.world, self.reference, extra, self.human.capsules())
+        self.world.set_joint_torques(cmd.tau)
+        self.world.step(self.substeps)
+        self.last_command = cmd
+        if cmd.ekf_updated:
+            self.counters.frames += 1
+            ekf = self.controller.ekf
+            if ekf is not None and ekf.innovation_stats.features_used == 0:
+                self.counters.frames_without_features += 1
+        self.counters.ticks += 1
+        self._external = Wrench(R_MAP @ (R_wo.T @ cmd.h_w[:3]) / self._scale, np.zeros(3))
+        self._own = self._channel_state(cmd.g_wo_plan, cmd)
+        self.endpoint.check_stability(t, own)
+        if self._telemetry is not None and t + 1e-9 >= self._next_row_s:
+            self._next_row_s += self.telemetry_period_s
+            self._telemetry(self._row(t, own, cmd))
+        return self.endpoint.message(t, own, self._external)
+
+    def _row(self, t: float, own: RobotState, cmd: ArmCommand) -> dict[str, object]:
+        w = self.world
+        g_true = w.surface_pose()
+        n_true, o_true = g_true[:3, 2], g_true[:3, 3]
+        tool = w.tool_pose()[:3, 3]
+        q_true = self._q0 + self._scale * (
+            R_MAP @ (g_true[:3, :3].T @ (tool - o_true) - self._home_o)
+        )
+        n_est, o_est = cmd.g_wo[:3, 2], cmd.g_wo[:3, 3]
+        av = cmd.avoidance
+        return {
+            "t": t,
+            "wall": self._wall(),
+            "p_co": own.p_co.tolist(),
+            "zeta_co": own.zeta_co.tolist(),
+            "p_co_true": (-q_true).tolist(),
+            "zeta_co_true": self._zeta.tolist(),
+            "f_ext": self._external.force.tolist(),
+            "tau_ext": [0.0, 0.0, 0.0],
+            "n_features": self.controller.ekf.innovation_stats.features_used
+            if self.controller.ekf is not None
+            else 0,
+            "tool_p_w": tool.tolist(),
+            "compliant_p_w": cmd.compliant.p.tolist(),
+            "f_contact_w": cmd.h_w[:3].tolist(),
+            "m_contact_w": cmd.h_w[3:].tolist(),
+            "normal_force_n": float(cmd.h_w[:3] @ n_true),
+            "in_contact": int(cmd.in_contact),
+            "surface_offset_err_m": float(n_true @ (o_est - o_true)),
+            "surface_normal_err_rad": float(math.acos(max(-1.0, min(1.0, float(n_est @ n_true))))),
+            "human_distance_m": av.min_distance_m,
+            "avoidance_active": int(av.active),
+            "human_stale": int(self.human.stale(self._wall())),
+            "step_us": cmd.step_us,
+            "ekf_us": math.nan if cmd.ekf_us is None else cmd.ekf_us,
+            **self.endpoint.telemetry_columns(own),
+        }
+
+    def close(self) -> None:
+        self.world.close()
+
+
+def build_arm_slave(
+    scenario: Scenario,
+    sid: str,
+    wall_clock: Callable[[], float],
+    telemetry: TelemetrySink | None = None,
+) -> ArmSlaveNode:
+    """The arm slave of a scenario with ``[robot] slave = "arm"``."""
+    from common.sim.arm import ArmWorld
+
+    spec = arm_world_spec(scenario)
+    world = ArmWorld(spec, np.random.default_rng([scenario.run.seed, 4]))
+    try:
+        return ArmSlaveNode(sid, scenario, world, wall_clock, telemetry)
+    except Exception:
+        world.close()
+        raise
