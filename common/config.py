@@ -467,6 +467,12 @@ class ArmConfig(Section):
     surface_damping_nspm: float = _num(0.0, 1e5, "surface contact damping (N s/m)", 300.0)
     ft_force_noise_n: float = _num(0.0, 100.0, "F/T force noise std (N)", 0.2)
     ft_torque_noise_nm: float = _num(0.0, 10.0, "F/T torque noise std (N m)", 0.01)
+    camera_position_m: Vec3 = _num(
+        -10.0, 10.0, "fixed (eye-to-hand) camera position (m, world)", (1.25, -0.45, 0.85)
+    )
+    camera_look_at_m: Vec3 = _num(
+        -10.0, 10.0, "point the camera looks at (m, world)", (0.55, 0.0, 0.20)
+    )
     camera_pixel_noise_px: float = _num(0.0, 50.0, "landmark pixel noise std (px)", 0.5)
     camera_error_translation_m: Vec3 = _num(
         -1.0, 1.0, "camera pose error told to the EKF: translation in camera axes (m)", (0.0,) * 3

@@ -294,11 +294,11 @@ def merge_summary(
 ) -> dict[str, Any]:
     """One summary from the nodes' telemetry and reports and the link's report."""
     tele = out / "telemetry"
-    reports = {role: _read_json(tele / f"{role}.json") for role in ROLES}
+    reports = {role: _read_json(tele / f"{role}.json") for role in roles_of(scenario)}
     logs = {role: _load_log(tele / f"{role}.msgpack") for role in ("master", "slave")}
     processes = {
         role: {"exit_code": exit_codes.get(role), "exit": reports[role].get("exit", "no report")}
-        for role in ROLES
+        for role in reports
     }
     node_stable = all(reports[r].get("stable", True) for r in ("master", "slave"))
     instability = "; ".join(

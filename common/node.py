@@ -175,6 +175,10 @@ class EndpointNode(ABC):
     def incarnation(self, inc: int) -> None:
         self.endpoint.incarnation = inc
 
+    def report_extra(self) -> dict[str, object]:
+        """Node-kind specific entries of ``telemetry/<role>.json`` (none by default)."""
+        return {}
+
     def side_inputs(self) -> Mapping[str, Callable[[object, float], object]]:
         """Streams besides the peer's state: name -> handler(payload, receive time s); the
         real-time runtime subscribes ``teleop/<sid>/<name>`` for each. None by default."""

@@ -63,7 +63,7 @@ def steady_state(scenario: Scenario, master: TelemetryLog, slave: TelemetryLog) 
     # f_en: the wrench the slave exerts on the environment = -(environment's wrench on it)
     f_en = -(np.array(env.K_sp) * (p_cos - rest_p) - np.array(env.B_sp) * v_s)
     tau_en = -(np.array(env.K_sr) * (z_cos - rest_z) - np.array(env.B_sr) * w_s)
-    return {
+    out = {
         "f_op": _mean(master, "f_ext", mm).tolist(),
         "tau_op": _mean(master, "tau_ext", mm).tolist(),
         "f_en": f_en.tolist(),
@@ -78,6 +78,43 @@ def steady_state(scenario: Scenario, master: TelemetryLog, slave: TelemetryLog) 
         "p_cos": p_cos.tolist(),
         "zeta_com": _mean(master, "zeta_co", mm).tolist(),
         "zeta_cos": z_cos.tolist(),
+    }
+    if scenario.robot.slave == "arm":  # no spring-damper environment: its model keys mean nothing
+        for key in ("f_en", "tau_en", "deflection_p", "deflection_zeta"):
+            del out[key]
+    return out
+
+
+def arm_summary(scenario: Scenario, master: TelemetryLog, slave: TelemetryLog) -> dict[str, Any]:
+    """Paper B's figures of an arm slave: force reflection, contact, EKF, human distance.
+
+    ``operator_force_n``: |steady operator force|; ``contact_force_n``: steady mean normal
+    force of the surface on the tool (N); ``force_reflection_error``: their relative
+    difference; ``min_human_distance_m``: the smallest robot-human capsule distance of the run.
+    """
+    window = scenario.run.steady_window_s
+    mm = _steady_mask(np.asarray(master.columns["t"], dtype=float), window)
+    ms = _steady_mask(np.asarray(slave.columns["t"], dtype=float), window)
+    f_op = float(np.linalg.norm(_mean(master, "f_ext", mm)))
+    normal = np.asarray(slave.columns["normal_force_n"], dtype=float)
+    contact = float(normal[ms].mean()) if ms.any() else math.nan
+    distance = np.asarray(slave.columns["human_distance_m"], dtype=float)
+    step_us = np.asarray(slave.columns["step_us"], dtype=float)
+    finite = distance[np.isfinite(distance)]
+    return {
+        "operator_force_n": f_op,
+        "contact_force_n": contact,
+        "force_reflection_error": abs(f_op - contact) / f_op if f_op > 0 else math.nan,
+        "peak_contact_force_n": float(np.nanmax(normal)) if normal.size else math.nan,
+        "in_contact_frac": float(np.mean(np.asarray(slave.columns["in_contact"]))),
+        "surface_offset_err_mm": 1e3 * float(_mean(slave, "surface_offset_err_m", ms)),
+        "surface_normal_err_deg": math.degrees(float(_mean(slave, "surface_normal_err_rad", ms))),
+        "min_human_distance_m": float(finite.min()) if finite.size else math.nan,
+        "avoidance_active_frac": float(np.mean(np.asarray(slave.columns["avoidance_active"]))),
+        "controller_step_us": {
+            "median": float(np.median(step_us)) if step_us.size else math.nan,
+            "p99": float(np.percentile(step_us, 99)) if step_us.size else math.nan,
+        },
     }
 
 
@@ -213,6 +250,8 @@ def build_summary(
         "loop": dict(loop),
         "rejected_messages": dict(rejected),
     }
+    if scenario.robot.slave == "arm":
+        summary["arm"] = arm_summary(scenario, master, slave)
     if extra:
         summary.update(extra)
     return summary

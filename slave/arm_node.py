@@ -82,6 +82,8 @@ def arm_world_spec(scenario: Scenario) -> ArmWorldSpec:
             ),
             camera=replace(
                 CameraSpec(),
+                position_m=arm.camera_position_m,
+                look_at_m=arm.camera_look_at_m,
                 pixel_noise_px=arm.camera_pixel_noise_px,
                 pose_error_translation_m=arm.camera_error_translation_m,
                 pose_error_rotvec_rad=arm.camera_error_rotvec_rad,
@@ -201,6 +203,13 @@ class ArmSlaveNode(EndpointNode):
     @property
     def status_p_co(self) -> Array:
         return self._own.p_co
+
+    def report_extra(self) -> dict[str, object]:
+        h = self.human
+        return {
+            "human": {"accepted": h.accepted, "rejected": h.rejected, "last_error": h.last_error},
+            "contacts_gated": self.controller.contacts_gated,
+        }
 
     def side_inputs(self) -> Mapping[str, Callable[[object, float], object]]:
         """Streams besides the peer's state this node takes (``teleop/<sid>/<name>``)."""

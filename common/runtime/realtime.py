@@ -337,6 +337,7 @@ def _node_report(node: EndpointNode) -> dict[str, Any]:
         "warnings": node.warnings,
         "final_mode": node.supervisor.mode,
         "peer_incarnation": node.decoder.expected_incarnation,
+        **node.report_extra(),
     }
 
 

@@ -1,0 +1,59 @@
+"""Paper B's arm teleoperated over the paper's link, in simulated time (issue 7, point 5).
+
+* ``arm-contact``: under the 0.54 s / 0.88 s link the operator's steady force equals the
+  contact force on the tool within 5 % (wave-variable coupling, the arm's compliant frame an
+  admittance the coupling drives), with the EKF (vision + force + joints) on the surface.
+* ``arm-avoidance``: the operator drives the tool through a human's forearm (capsule along x
+  at y = 1, z = 0.5, published as the tracked-human stream); with the skeleton algorithm the
+  smallest robot-human distance stays at or above d_ref - 2.5 cm, without it they collide.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from common.config import load_scenario
+from common.run_simtime import run_simtime
+
+AVOID_MARGIN_M = 0.025
+
+
+def summary_of(tmp_path: Path, name: str, *overrides: str, duration_s: float) -> dict:
+    scenario = load_scenario(name, overrides, duration_s)
+    run_simtime(scenario, tmp_path / name, show_progress=False, plots=False)
+    return json.loads((tmp_path / name / "summary.json").read_text())
+
+
+@pytest.mark.timeout(300)
+def test_the_operator_feels_the_contact_force_through_the_delayed_link(tmp_path: Path) -> None:
+    s = summary_of(tmp_path, "arm-contact", duration_s=25.0)
+    arm = s["arm"]
+    print(f"\narm-contact: {json.dumps(arm)}")
+    assert s["stable"], s["instability"]
+    assert s["delays_s"] == {"m2s": 0.54, "s2m": 0.88}
+    assert arm["operator_force_n"] == pytest.approx(10.0, rel=1e-3)
+    assert arm["force_reflection_error"] <= 0.05, arm
+    assert arm["in_contact_frac"] > 0.4
+    # the ramped operator force keeps the touch-down gentle (steady 10 N; a hard hit is ~10x)
+    assert arm["peak_contact_force_n"] <= 40.0, arm
+    # the fused EKF holds the plane (no calibration error here): well under a millimetre
+    assert abs(arm["surface_offset_err_mm"]) <= 0.5, arm
+
+
+@pytest.mark.timeout(300)
+def test_the_teleoperated_tool_avoids_the_human_and_would_hit_it_otherwise(
+    tmp_path: Path,
+) -> None:
+    scenario = load_scenario("arm-avoidance")
+    d_ref = scenario.avoidance.d_ref_m
+    avoided = summary_of(tmp_path, "arm-avoidance", duration_s=15.0)["arm"]
+    plain = summary_of(
+        tmp_path / "plain", "arm-avoidance", "avoidance.enabled=false", duration_s=15.0
+    )["arm"]
+    print(f"\narm-avoidance: with {json.dumps(avoided)}\nwithout {json.dumps(plain)}")
+    assert avoided["min_human_distance_m"] >= d_ref - AVOID_MARGIN_M, avoided
+    assert avoided["avoidance_active_frac"] > 0.0
+    assert plain["min_human_distance_m"] < 0.0, plain  # the same drive goes through the human
