@@ -57,7 +57,15 @@ Frames: world "w" = the arm's world (PyBullet's, z up); object "o" with its outw
 normal ``surface_normal_o``; tool tip "t"; camera "c" (OpenCV axes). Units SI (m, s, rad, N,
 N·m; timings in µs). Orientations are scalar-first unit quaternions.
 
-Pure numpy (no simulator, no clock: the step timer is injectable).
+Cost: the step runs at 1 kHz next to the physics in one Python process, so its 3- and 4-vector
+algebra is done on floats (a numpy call costs more than the arithmetic at that size), the
+world's readings are not re-validated (a non-finite one surfaces as a non-finite torque, then
+reported by :class:`~common.motion_control.ArmState`'s validation), and the tick before a
+camera frame computes that frame's EKF prediction (:meth:`ObjectEstimate.prepare`), so no tick
+carries the whole filter.
+
+Pure: numpy (and SciPy's LAPACK through the filter and the motion loop); no simulator, no clock
+(the step timer is injectable).
 """
 
 from __future__ import annotations
@@ -74,7 +82,7 @@ from numpy.typing import NDArray
 from common.camera import PinholeCamera
 from common.checks import is_finite_real
 from common.ft_sensor import STANDARD_GRAVITY_W, ToolLoad, compensate_tool_weight
-from common.geometry import Array, cross, make_pose
+from common.geometry import Array, cross
 from common.hybrid_control import HybridForceMotionController, HybridGains, surface_rotation
 from common.impedance import ImpedanceFilter, ImpedanceGains
 from common.motion_control import (
@@ -91,7 +99,7 @@ from common.pose_ekf import (
     pose_from_state,
     state_from_pose,
 )
-from common.quaternion import quat_multiply, quat_to_matrix
+from common.quaternion import quat_multiply_tuple, quat_rotation_tuple, unit_tuple
 from common.skeleton import (
     AvoidanceSpec,
     Capsule,
@@ -99,7 +107,7 @@ from common.skeleton import (
     joint_velocity_for_repulsion,
     repulsive_velocity,
 )
-from common.trajectory import FrameState, ObjectFramePlan, unit
+from common.trajectory import FrameState, ObjectFramePlan, all_finite, unit
 
 Estimator = Literal["vision", "fused", "fixed"]
 Law = Literal["impedance", "hybrid"]
@@ -315,18 +323,58 @@ def contact_wrench_world(
     return np.concatenate([f, mu_tip])
 
 
+class ContactWrench:
+    """:func:`contact_wrench_world` for one tool load and gravity, on floats and without the
+    input validation (the controller's per-tick path; its inputs come from the world)."""
+
+    def __init__(self, load: ToolLoad, gravity_w: Array) -> None:
+        m = load.mass_kg
+        gx, gy, gz = (float(v) for v in gravity_w)
+        self._weight_w = (m * gx, m * gy, m * gz)  # the tool's weight m g, world (N)
+        cx, cy, cz = (float(v) for v in load.com_s_m)
+        self._com_s = (cx, cy, cz)
+
+    def __call__(self, ft_raw: Array, g_ws: Array, g_wt: Array) -> Array:
+        """``h`` (6,) of the raw sample ``ft_raw`` at the sensor pose ``g_ws``, tip ``g_wt``."""
+        (r00, r01, r02, psx), (r10, r11, r12, psy), (r20, r21, r22, psz), _ = g_ws.tolist()
+        ptx, pty, ptz = g_wt[:3, 3].tolist()
+        gx, gy, gz = self._weight_w
+        cx, cy, cz = self._com_s
+        # the weight as a sensor reading: f_g = R_wsᵀ m g, moment c × f_g
+        f0 = r00 * gx + r10 * gy + r20 * gz
+        f1 = r01 * gx + r11 * gy + r21 * gz
+        f2 = r02 * gx + r12 * gy + r22 * gz
+        w0, w1, w2, w3, w4, w5 = ft_raw.tolist()
+        h0, h1, h2 = w0 - f0, w1 - f1, w2 - f2
+        h3, h4, h5 = w3 - (cy * f2 - cz * f1), w4 - (cz * f0 - cx * f2), w5 - (cx * f1 - cy * f0)
+        fx = r00 * h0 + r01 * h1 + r02 * h2
+        fy = r10 * h0 + r11 * h1 + r12 * h2
+        fz = r20 * h0 + r21 * h1 + r22 * h2
+        dx, dy, dz = psx - ptx, psy - pty, psz - ptz
+        return np.array(
+            [
+                fx, fy, fz,
+                (r00 * h3 + r01 * h4 + r02 * h5) + (dy * fz - dz * fy),
+                (r10 * h3 + r11 * h4 + r12 * h5) + (dz * fx - dx * fz),
+                (r20 * h3 + r21 * h4 + r22 * h5) + (dx * fy - dy * fx),
+            ]
+        )  # fmt: skip
+
+
 def object_to_world(state_o: FrameState, g_wo: Array, q_wo: Array | None = None) -> FrameState:
     """A frame given in the (static) object frame, expressed in the world through ``g_wo``
     (``q_wo``: its rotation's quaternion, if the caller has it)."""
     R = g_wo[:3, :3]
     q = rotation_quaternion(R) if q_wo is None else q_wo
+    # one product for the five vectors; each row is a fresh contiguous vector
+    rows = np.array([state_o.p, state_o.v, state_o.omega, state_o.a, state_o.alpha]) @ R.T
     return FrameState.unchecked(
-        R @ state_o.p + g_wo[:3, 3],
-        unit(quat_multiply(q, state_o.q)),
-        R @ state_o.v,
-        R @ state_o.omega,
-        R @ state_o.a,
-        R @ state_o.alpha,
+        rows[0] + g_wo[:3, 3],
+        np.array(unit_tuple(quat_multiply_tuple(q.tolist(), state_o.q.tolist()))),
+        rows[1],
+        rows[2],
+        rows[3],
+        rows[4],
     )
 
 
@@ -334,36 +382,34 @@ def plan_to_world(plan: ObjectFramePlan, t_s: float, g_wo: Array, q_wo: Array) -
     """``plan.sample(t_s, g_wo)`` for a caller that has ``q_wo`` (no matrix logarithm)."""
     R = g_wo[:3, :3]
     p, v, a = plan.path.sample(t_s)
+    rows = np.array([p, v, a]) @ R.T
     zero = np.zeros(3)
-    q = unit(quat_multiply(q_wo, plan.q_ot))
-    return FrameState.unchecked(R @ p + g_wo[:3, 3], q, R @ v, zero, R @ a, zero)
+    q = np.array(unit_tuple(quat_multiply_tuple(q_wo.tolist(), plan.q_ot.tolist())))
+    return FrameState.unchecked(rows[0] + g_wo[:3, 3], q, rows[1], zero, rows[2], zero)
 
 
 def rotation_quaternion(R: Array) -> Array:
     """Unit quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix, Shepperd's method: the
     same result as :func:`common.quaternion.quat_from_matrix` without its matrix logarithm
     (this runs every control tick)."""
-    m00, m01, m02 = float(R[0, 0]), float(R[0, 1]), float(R[0, 2])
-    m10, m11, m12 = float(R[1, 0]), float(R[1, 1]), float(R[1, 2])
-    m20, m21, m22 = float(R[2, 0]), float(R[2, 1]), float(R[2, 2])
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=float)[:3, :3].tolist()
     trace = m00 + m11 + m22
     # divide by the largest of the four candidates: no cancellation near any half turn
     if trace >= m00 and trace >= m11 and trace >= m22:
         s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
-        q = [0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s]
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
     elif m00 >= m11 and m00 >= m22:
         s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
-        q = [(m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s]
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
     elif m11 >= m22:
         s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 0.0))
-        q = [(m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s]
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
     else:
         s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 0.0))
-        q = [(m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s]
-    out = np.array(q)
-    if out[0] < 0.0:
-        out = -out
-    return unit(out)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    if q[0] < 0.0:
+        q = (-q[0], -q[1], -q[2], -q[3])
+    return np.array(unit_tuple(q))
 
 
 class ContactDetector:
@@ -438,6 +484,14 @@ class ObjectEstimate:
         """True when a camera frame is due at ``t_s``."""
         return self.ekf is not None and t_s >= self._t_next
 
+    def prepare(self, t_s: float) -> bool:
+        """Before the tick at ``t_s`` that fuses a frame: do its prediction now
+        (:meth:`ObjectPoseEkf.prepare`, which leaves the filter as it is). True if it did."""
+        if self.ekf is None or self._t_last is None or not t_s > self._t_last:
+            return False
+        self.ekf.prepare(t_s - self._t_last)
+        return True
+
     def update(self, t_s: float, world: ArmSensing, contact: ContactMeasurement | None) -> None:
         """Predict to ``t_s`` and fuse the frame (and ``contact`` if given)."""
         assert self.ekf is not None
@@ -450,10 +504,15 @@ class ObjectEstimate:
             self._t_next += self._period
         pixels, ids = world.landmark_features(self._rng)
         self.ekf.update(pixels, ids, contact if self.spec.estimator == "fused" else None)
-        w = self.ekf.state
-        self._g_wo = pose_from_state(w)
+        ox, oy, oz, qw, qx, qy, qz = self.ekf.state[0:7].tolist()
+        q = unit_tuple((qw, qx, qy, qz))
+        # pose_from_state, on floats
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(q)
+        self._g_wo = np.array(
+            [[r00, r01, r02, ox], [r10, r11, r12, oy], [r20, r21, r22, oz], [0.0, 0.0, 0.0, 1.0]]
+        )
         self._g_wo.setflags(write=False)  # handed out in every command
-        self._q_wo = unit(w[3:7])
+        self._q_wo = np.array(q)
         self._settled = False
         self.updates += 1
 
@@ -463,19 +522,31 @@ class ObjectEstimate:
             return
         tau = self.spec.plan_smoothing_s
         alpha = 1.0 if tau <= 0.0 else min(1.0, dt_s / tau)
-        target_q = self._q_wo
-        if float(target_q @ self._q_plan) < 0.0:
-            target_q = -target_q
-        self._p_plan = self._p_plan + alpha * (self._g_wo[:3, 3] - self._p_plan)
-        self._q_plan = unit(self._q_plan + alpha * (target_q - self._q_plan))
+        # on floats: this runs every tick between camera frames
+        tw, tx, ty, tz = self._q_wo.tolist()
+        qw, qx, qy, qz = self._q_plan.tolist()
+        if tw * qw + tx * qx + ty * qy + tz * qz < 0.0:
+            tw, tx, ty, tz = -tw, -tx, -ty, -tz
+        ox, oy, oz = self._g_wo[:3, 3].tolist()
+        px, py, pz = self._p_plan.tolist()
+        px, py, pz = px + alpha * (ox - px), py + alpha * (oy - py), pz + alpha * (oz - pz)
+        q = unit_tuple(
+            (qw + alpha * (tw - qw), qx + alpha * (tx - qx), qy + alpha * (ty - qy),
+             qz + alpha * (tz - qz))
+        )  # fmt: skip
         # once within 1e-12 of the estimate (a fixed pose, or between rare updates) the copy
         # snaps to it and stops changing until the next update
-        dp = self._g_wo[:3, 3] - self._p_plan
-        dq = target_q - self._q_plan
-        if float(dp @ dp) < 1e-24 and float(dq @ dq) < 1e-24:
-            self._p_plan, self._q_plan = self._g_wo[:3, 3].copy(), target_q.copy()
+        dp2 = (ox - px) ** 2 + (oy - py) ** 2 + (oz - pz) ** 2
+        dq2 = (tw - q[0]) ** 2 + (tx - q[1]) ** 2 + (ty - q[2]) ** 2 + (tz - q[3]) ** 2
+        if dp2 < 1e-24 and dq2 < 1e-24:
+            px, py, pz, q = ox, oy, oz, (tw, tx, ty, tz)
             self._settled = True
-        self._g_plan = make_pose(quat_to_matrix(self._q_plan), self._p_plan)
+        self._p_plan = np.array([px, py, pz])
+        self._q_plan = np.array(q)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(q)
+        self._g_plan = np.array(
+            [[r00, r01, r02, px], [r10, r11, r12, py], [r20, r21, r22, pz], [0.0, 0.0, 0.0, 1.0]]
+        )
         self._g_plan.setflags(write=False)
 
 
@@ -499,11 +570,15 @@ class AvoidanceOffset:
         self.dof = dof
         self.offset = np.zeros(3)
         self.rate = np.zeros(3)
+        self._moving = False
 
     def step(
         self, dt_s: float, world: ArmSensing, J_tool: Array, human: Sequence[Capsule]
     ) -> tuple[Array | None, AvoidanceInfo]:
         """Advance the offset by ``dt_s``; the joint-velocity reference (or None) and info."""
+        if not human and not self._moving:
+            # nothing to avoid and nothing to return from: offset and rate stay zero
+            return None, AvoidanceInfo(math.inf, False, np.zeros(3), np.zeros(3))
         av = self.spec.avoidance
         d_min = math.inf
         qdot_rep: Array | None = None
@@ -541,8 +616,14 @@ class AvoidanceOffset:
             a = 0.0
         self.rate = u - self.spec.avoidance_return_per_s * (1.0 - a) * self.offset
         self.offset = self.offset + dt_s * self.rate
+        self._moving = bool(self.offset.any() or self.rate.any())
         info = AvoidanceInfo(d_min, active, self.offset.copy(), self.rate.copy())
         return qdot_rep, info
+
+    @property
+    def moving(self) -> bool:
+        """True while the offset or its rate is non-zero (the plan is being deformed)."""
+        return self._moving
 
 
 # ------------------------------------------------------------------------ the controller
@@ -557,7 +638,8 @@ class ArmCommand:
     compensated contact wrench (env on tool, about the tip); ``in_contact``; ``g_wo`` the latest
     object estimate and ``g_wo_plan`` its smoothed copy the plan used; ``avoidance``;
     ``hybrid_weight`` (0 = impedance torque, 1 = hybrid); ``ekf_updated``; ``step_us`` (this
-    step's compute time) and ``ekf_us`` (EKF predict + update time, None without a frame).
+    step's compute time) and ``ekf_us`` (EKF predict + update time, None without a frame; the
+    prediction is computed the tick before the frame, see :meth:`ArmController.step`).
     """
 
     tau: Array
@@ -611,6 +693,9 @@ class ArmController:
         self.avoidance = AvoidanceOffset(spec, self.dof)
         self._hybrid_weight = 0.0
         self.contacts_gated = 0  # contact measurements refused by the normal gate
+        self._dt = spec.dt_s
+        self._wrench = ContactWrench(info.tool_load, info.gravity_w)
+        self._prepare_us = 0.0  # EKF work done the tick before the next frame (µs)
 
     @property
     def ekf(self) -> ObjectPoseEkf | None:
@@ -628,17 +713,19 @@ class ArmController:
         )
 
     def _contact_measurement(self, h_w: Array, tip_w: Array) -> ContactMeasurement | None:
-        f = h_w[:3]
-        norm = math.sqrt(float(f @ f))
-        n_pred = self.estimate.g_wo[:3, :3] @ self.info.surface_normal_o
-        if not norm > 0.0 or float(f @ n_pred) < norm * math.cos(self.spec.contact_gate_rad):
+        fx, fy, fz = h_w[:3].tolist()
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        nx, ny, nz = (self.estimate.g_wo[:3, :3] @ self.info.surface_normal_o).tolist()
+        gate = math.cos(self.spec.contact_gate_rad)
+        if not norm > 0.0 or fx * nx + fy * ny + fz * nz < norm * gate:
             self.contacts_gated += 1
             return None
         k_e = self.spec.contact_stiffness_npm
         if k_e is not None:
             # the tip sank |f|/K_e into the surface along the normal f/|f|: undo it
-            tip_w = tip_w + f / k_e
-        return ContactMeasurement(force_w=f.copy(), tip_w=tip_w.copy())
+            px, py, pz = tip_w.tolist()
+            tip_w = np.array([px + fx / k_e, py + fy / k_e, pz + fz / k_e])
+        return ContactMeasurement(force_w=np.array([fx, fy, fz]), tip_w=tip_w.copy())
 
     def step(
         self,
@@ -656,11 +743,9 @@ class ArmController:
         """
         t0 = self._timer()
         spec = self.spec
-        dt = spec.dt_s
+        dt = self._dt
         g_wt = world.tool_pose()
-        h_w = contact_wrench_world(
-            world.ft_raw(), world.sensor_pose(), g_wt, self.info.tool_load, self.info.gravity_w
-        )
+        h_w = self._wrench(world.ft_raw(), world.sensor_pose(), g_wt)
         in_contact = self.contact.update(h_w[:3])
 
         ekf_us: float | None = None
@@ -669,34 +754,43 @@ class ArmController:
             t_e = self._timer()
             contact = self._contact_measurement(h_w, g_wt[:3, 3]) if in_contact else None
             est.update(t_s, world, contact)
-            ekf_us = (self._timer() - t_e) * 1e-3
+            ekf_us = (self._timer() - t_e) * 1e-3 + self._prepare_us
+            self._prepare_us = 0.0
         est.smooth(dt)
         g_plan = est.g_plan
 
         J = world.tool_jacobian()
         qdot = world.joint_velocities()
-        qdot_ref, av_info = self.avoidance.step(dt, world, J, human)
+        avoidance = self.avoidance
+        qdot_ref, av_info = avoidance.step(dt, world, J, human)
         planned = self._planned(t_s, reference)
-        if self.avoidance.offset.any() or self.avoidance.rate.any():
+        if avoidance.moving:
             planned = FrameState.unchecked(
-                planned.p + self.avoidance.offset, planned.q, planned.v + self.avoidance.rate,
+                planned.p + avoidance.offset, planned.q, planned.v + avoidance.rate,
                 planned.omega, planned.a, planned.alpha,
             )  # fmt: skip
 
-        arm = ArmState(
-            qdot=qdot,
-            B=world.mass_matrix(),
-            J=J,
-            jdot_qdot=world.jdot_qdot(),
-            n=world.bias_torques() + self.info.joint_damping_nms * qdot,
-            p_t=g_wt[:3, 3],
-            q_t=rotation_quaternion(g_wt[:3, :3]),
-        )
+        # the world's arrays have the model's shapes; a bad reading shows up as a non-finite
+        # torque, and is then reported by the validating constructor below
+        B, jdot_qdot = world.mass_matrix(), world.jdot_qdot()
+        n = world.bias_torques() + self.info.joint_damping_nms * qdot
+        q_t = rotation_quaternion(g_wt[:3, :3])
+        arm = ArmState.unchecked(qdot, B, J, jdot_qdot, n, g_wt[:3, 3], q_t)
         compliant = self.impedance.step(dt, planned, h_w, wrench_extra)
         tau = self.motion.torque(compliant, arm, qdot_ref=qdot_ref, wrench_measured=h_w)
 
         if spec.law == "hybrid":
             tau = self._blend_hybrid(dt, tau, in_contact, planned, arm, h_w, g_plan, qdot_ref)
+        if not all_finite(tau):
+            ArmState(qdot, B, J, jdot_qdot, n, g_wt[:3, 3], q_t)  # names a bad world reading
+            raise ArmControllerError(f"tau={tau!r}: the control law gave a non-finite torque")
+
+        if ekf_us is None and est.due(t_s + dt):
+            # the next tick fuses a frame: predict for it now, so no tick carries the whole
+            # filter (the result is the same; its cost counts in that frame's ekf_us)
+            t_p = self._timer()
+            if est.prepare(t_s + dt):
+                self._prepare_us = (self._timer() - t_p) * 1e-3
 
         step_us = (self._timer() - t0) * 1e-3
         return ArmCommand(

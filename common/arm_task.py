@@ -27,12 +27,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.arm_controller import ArmController, ArmControllerSpec, ArmSensingInfo, Reference
+from common.ft_sensor import FtNoise
 from common.geometry import Array, inverse, make_pose, so3_exp, so3_log
 from common.human import ScriptedHuman
+from common.impedance import ImpedanceGains
 from common.quaternion import quat_from_matrix
 from common.sim.arm import ArmWorld, ArmWorldSpec
 from common.skeleton import Capsule
 from common.trajectory import (
+    FrameState,
     Hold,
     ObjectFramePlan,
     Phase,
@@ -313,6 +316,84 @@ def run_press_task(
         g_wo_initial=g0,
         human=human,
     )
+
+
+def bench_arm_tick(
+    seconds: float = 5.0, *, seed: int = 0, push_n: float = 30.0, warmup_ticks: int = 100
+) -> dict[str, Any]:
+    """Per-tick cost of the slave arm node's control path, ``ArmController.step`` followed by
+    ``ArmWorld.step``, in a tight (unpaced) loop of ``seconds`` of simulated time at 1 kHz.
+
+    The setup is that of the teleoperated ``arm-contact`` scenario: translational spring off
+    (``K_p = 0``, the compliant frame an admittance), fused EKF at 26 Hz with the surface's
+    46000 N/m, the node's F/T noise (0.2 N, 0.01 N·m), the reference held 2 cm above the
+    surface centre in the estimated object frame, and a ``wrench_extra`` (the coupling force)
+    of ``push_n`` N into the surface ramped in over 0.5 s, so frames fuse contact rows too.
+
+    Returns timings in µs (median, p99, max, n; the first ``warmup_ticks`` ticks left out):
+    ``controller_step_us``, ``world_step_us``, ``tick_us`` (their sum), ``ekf_update_us``
+    (``ArmCommand.ekf_us``: the EKF's predict + update per frame, the predict being done the
+    tick before), ``ekf_tick_us`` (ticks that fuse a frame) and ``prepare_tick_us`` (the
+    ticks before them); ``over_1000us_fraction`` of ticks whose tick time exceeds the 1 ms
+    period; ``frames`` fused and ``contact_frames`` among them with contact rows.
+    """
+    if not (math.isfinite(seconds) and 0.0 < seconds <= 600.0):
+        raise ArmTaskError(f"seconds={seconds!r}: must be in (0, 600] s")
+    world_spec = ArmWorldSpec(ft_noise=FtNoise(force_std_n=0.2, torque_std_nm=0.01))
+    controller_spec = ArmControllerSpec(
+        impedance=ImpedanceGains(K_p=(0.0, 0.0, 0.0)),
+        estimator="fused",
+        contact_stiffness_npm=world_spec.surface.stiffness_npm,
+    )
+    rng = np.random.default_rng(seed)
+    timer = time.perf_counter_ns
+    with ArmWorld(world_spec, np.random.default_rng(rng.integers(2**63))) as world:
+        # as the node: one settling step before the F/T sensor is read
+        world.set_joint_torques(world.gravity_torques())
+        world.step()
+        g_wo = world.surface_pose()
+        info = ArmSensingInfo.from_sensing(world)
+        ctl = ArmController(controller_spec, info, g_wo, np.random.default_rng(rng.integers(2**63)))
+        q_ot = quat_from_matrix(g_wo[:3, :3].T @ world.tool_pose()[:3, :3])
+        reference = FrameState(np.array([0.0, 0.0, 0.02]), q_ot)
+        n = round(seconds * controller_spec.control_hz)
+        dt = world.dt_s
+        step_us, world_us = np.zeros(n), np.zeros(n)
+        frame_ticks: list[int] = []
+        ekf_us: list[float] = []
+        contact_frames = 0
+        extra = np.zeros(6)
+        for k in range(n):
+            extra[2] = -push_n * min(1.0, k * dt / 0.5)
+            t0 = timer()
+            cmd = ctl.step(k * dt, world, reference, extra)
+            t1 = timer()
+            world.set_joint_torques(cmd.tau)
+            world.step()
+            t2 = timer()
+            step_us[k], world_us[k] = (t1 - t0) * 1e-3, (t2 - t1) * 1e-3
+            if cmd.ekf_us is not None:
+                frame_ticks.append(k)
+                ekf_us.append(cmd.ekf_us)
+                ekf = ctl.ekf
+                contact_frames += int(ekf is not None and ekf.innovation_stats.contact_used)
+    tick_us = step_us + world_us
+    keep = np.arange(n) >= warmup_ticks
+    frames = np.array([k for k in frame_ticks if k >= warmup_ticks], dtype=int)
+    before = frames[frames > warmup_ticks] - 1
+    return {
+        "controller_step_us": _percentiles(step_us[keep]),
+        "world_step_us": _percentiles(world_us[keep]),
+        "tick_us": _percentiles(tick_us[keep]),
+        "ekf_update_us": _percentiles(
+            [us for k, us in zip(frame_ticks, ekf_us, strict=True) if k >= warmup_ticks]
+        ),
+        "ekf_tick_us": _percentiles(tick_us[frames]),
+        "prepare_tick_us": _percentiles(tick_us[before]),
+        "over_1000us_fraction": float(np.mean(tick_us[keep] > 1000.0)) if keep.any() else 0.0,
+        "frames": len(frame_ticks),
+        "contact_frames": contact_frames,
+    }
 
 
 class _Recorder:

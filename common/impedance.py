@@ -40,20 +40,27 @@ whereas an exact zero-order-hold discretisation of the filter alone nearly cance
 (40 kg, 26.3 N·s/m, 10200 + 46000 N/m at 1 ms: 4e-5 instead of 3.3e-4 decay per step) and
 explicit Euler is unstable; against a 100x stiffer surface both grow (2.8 % and 5.6 % a step).
 
-Pure numpy; explicit state; no clock.
+Pure numpy (the step's 3-vector algebra on Python floats: at 1 kHz numpy's per-call cost
+would dominate); explicit state; no clock.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 from common.checks import is_finite_real
 from common.geometry import Array, cross
-from common.quaternion import quat_from_rotvec, quat_multiply
-from common.trajectory import FrameState, all_finite, unit
+from common.quaternion import (
+    quat_from_rotvec_tuple,
+    quat_multiply_tuple,
+    quat_rotation_tuple,
+    unit_tuple,
+)
+from common.trajectory import FrameState, all_finite
 
 Vec3 = tuple[float, float, float]
 
@@ -156,12 +163,32 @@ def _finite(name: str, value: object, size: int) -> Array:
     return arr
 
 
+def _finite_floats(name: str, value: object, size: int) -> list[float]:
+    """:func:`_finite` as a list of floats."""
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    out: list[float] = arr.tolist()
+    if len(out) != size or not all(map(math.isfinite, out)):
+        raise ImpedanceError(f"{name}={value!r}: must be {size} finite numbers")
+    return out
+
+
 def rotational_spring(K_o: Array, q_dc: Array) -> Array:
     """``K'_o ε = 2 E(η, ε)ᵀ K_o ε`` (N·m, planned frame), the same for ``q_dc`` and ``-q_dc``."""
     eta, eps = float(q_dc[0]), np.asarray(q_dc[1:], dtype=float)
     k_eps = K_o * eps
     # Eᵀ = η I + S(ε)
     return 2.0 * (eta * k_eps + cross(eps, k_eps))
+
+
+def _spring_tuple(k: Sequence[float], q: Sequence[float]) -> tuple[float, float, float]:
+    """:func:`rotational_spring` on floats: gains ``k`` (3), quaternion ``q`` (4)."""
+    eta, e0, e1, e2 = q
+    k0, k1, k2 = k[0] * e0, k[1] * e1, k[2] * e2
+    return (
+        2.0 * (eta * k0 + (e1 * k2 - e2 * k1)),
+        2.0 * (eta * k1 + (e2 * k0 - e0 * k2)),
+        2.0 * (eta * k2 + (e0 * k1 - e1 * k0)),
+    )
 
 
 class ImpedanceFilter:
@@ -173,8 +200,6 @@ class ImpedanceFilter:
 
     def __init__(self, gains: ImpedanceGains, state: ImpedanceState | None = None) -> None:
         self.gains = gains
-        self._M_p, self._D_p, self._K_p = (np.array(g) for g in (gains.M_p, gains.D_p, gains.K_p))
-        self._M_o, self._D_o, self._K_o = (np.array(g) for g in (gains.M_o, gains.D_o, gains.K_o))
         self.state = state if state is not None else ImpedanceState()
 
     def reset(self, state: ImpedanceState | None = None) -> None:
@@ -195,34 +220,77 @@ class ImpedanceFilter:
         """
         if not is_finite_real(dt_s) or not dt_s > 0.0:
             raise ImpedanceError(f"dt_s={dt_s!r}: must be a finite number > 0")
-        h = _finite("wrench", wrench, 6)
+        # 3-vector algebra on Python floats: at 1 kHz numpy's per-call cost dominates here
+        h = _finite_floats("wrench", wrench, 6)
         if wrench_extra is not None:
-            h = h + _finite("wrench_extra", wrench_extra, 6)
+            extra = _finite_floats("wrench_extra", wrench_extra, 6)
+            h = [a + b for a, b in zip(h, extra, strict=True)]
         s = self.state
         dt = float(dt_s)
+        g = self.gains
+        f, mu = h[:3], h[3:]
 
         # translation: implicit damping, spring at the old deviation, position from new speed
-        dv = (self._M_p * s.dv + dt * (h[:3] - self._K_p * s.dp)) / (self._M_p + dt * self._D_p)
-        dp = s.dp + dt * dv
-        da = (h[:3] - self._D_p * dv - self._K_p * dp) / self._M_p
+        dv = [
+            (m * v + dt * (fi - k * p)) / (m + dt * d)
+            for m, d, k, v, p, fi in zip(
+                g.M_p, g.D_p, g.K_p, s.dv.tolist(), s.dp.tolist(), f, strict=True
+            )
+        ]
+        dp = [p + dt * v for p, v in zip(s.dp.tolist(), dv, strict=True)]
+        da = [
+            (fi - d * v - k * p) / m
+            for m, d, k, v, p, fi in zip(g.M_p, g.D_p, g.K_p, dv, dp, f, strict=True)
+        ]
 
         # rotation, same scheme on the quaternion; q_dc turns by dw expressed in "d"
-        R_d = planned.R
-        mu_d = R_d.T @ h[3:]
-        spring = rotational_spring(self._K_o, s.q_dc)
-        dw = (self._M_o * s.dw + dt * (mu_d - spring)) / (self._M_o + dt * self._D_o)
-        q_dc = unit(quat_multiply(quat_from_rotvec(dw * dt), s.q_dc))
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(planned.q.tolist())
+        m0, m1, m2 = mu
+        mu_d = (
+            r00 * m0 + r10 * m1 + r20 * m2,
+            r01 * m0 + r11 * m1 + r21 * m2,
+            r02 * m0 + r12 * m1 + r22 * m2,
+        )  # R_dᵀ μ
+        q_old = s.q_dc.tolist()
+        spring = _spring_tuple(g.K_o, q_old)
+        dw = [
+            (m * w + dt * (u - sp)) / (m + dt * d)
+            for m, d, w, u, sp in zip(g.M_o, g.D_o, s.dw.tolist(), mu_d, spring, strict=True)
+        ]
+        q_dc = unit_tuple(
+            quat_multiply_tuple(quat_from_rotvec_tuple(dw[0] * dt, dw[1] * dt, dw[2] * dt), q_old)
+        )
         if q_dc[0] < 0.0:  # same rotation; keeps the reported state on the short way
-            q_dc = -q_dc
-        dw_rate = (mu_d - self._D_o * dw - rotational_spring(self._K_o, q_dc)) / self._M_o
+            q_dc = (-q_dc[0], -q_dc[1], -q_dc[2], -q_dc[3])
+        spring = _spring_tuple(g.K_o, q_dc)
+        dw_rate = [
+            (u - d * w - sp) / m
+            for m, d, w, u, sp in zip(g.M_o, g.D_o, dw, mu_d, spring, strict=True)
+        ]
 
-        self.state = ImpedanceState.unchecked(dp, dv, q_dc, dw)
-        dw_world = R_d @ dw
+        self.state = ImpedanceState.unchecked(
+            np.array(dp), np.array(dv), np.array(q_dc), np.array(dw)
+        )
+        w0, w1, w2 = dw
+        dw_world = (
+            r00 * w0 + r01 * w1 + r02 * w2,
+            r10 * w0 + r11 * w1 + r12 * w2,
+            r20 * w0 + r21 * w1 + r22 * w2,
+        )
+        a0, a1, a2 = dw_rate
+        ox, oy, oz = planned.omega.tolist()
+        wx, wy, wz = dw_world
+        alpha = planned.alpha.tolist()
+        alpha_c = (
+            alpha[0] + (r00 * a0 + r01 * a1 + r02 * a2) + (oy * wz - oz * wy),
+            alpha[1] + (r10 * a0 + r11 * a1 + r12 * a2) + (oz * wx - ox * wz),
+            alpha[2] + (r20 * a0 + r21 * a1 + r22 * a2) + (ox * wy - oy * wx),
+        )
         return FrameState.unchecked(
-            planned.p + dp,
-            unit(quat_multiply(planned.q, q_dc)),
-            planned.v + dv,
-            planned.omega + dw_world,
-            planned.a + da,
-            planned.alpha + R_d @ dw_rate + cross(planned.omega, dw_world),
+            planned.p + np.array(dp),
+            np.array(unit_tuple(quat_multiply_tuple(planned.q.tolist(), q_dc))),
+            planned.v + np.array(dv),
+            np.array([ox + wx, oy + wy, oz + wz]),
+            planned.a + np.array(da),
+            np.array(alpha_c),
         )

@@ -33,19 +33,27 @@ by ``K_P⁻¹ K_D v_offset`` at rest), or as a joint-velocity reference ``q̇_re
 null space of the task (needs ``null_damping > 0``); both enter the torque linearly, so a
 continuous repulsive velocity gives a continuous torque.
 
-Units SI; world frame "0"; pure numpy, no state.
+Away from singularities (every singular value of ``J`` above the damping threshold) the damped
+pseudo-inverse equals ``Jᵀ (J Jᵀ)⁻¹``, which :func:`task_torque` applies through a Cholesky
+solve; near them it takes the SVD of :func:`damped_pinv` (the same law either way, a few µs
+instead of tens at 1 kHz).
+
+Units SI; world frame "0"; numpy and SciPy's LAPACK wrappers, no state.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 from common.checks import is_finite_real
 from common.geometry import Array
-from common.quaternion import quat_error, quat_to_matrix
+from common.quaternion import quat_error, quat_error_tuple, quat_rotation_tuple, quat_to_matrix
 from common.trajectory import FrameState, all_finite, unit
 
 Vec6 = tuple[float, float, float, float, float, float]
@@ -96,6 +104,19 @@ class ArmState:
         if abs(math.sqrt(float(self.q_t @ self.q_t)) - 1.0) > 1e-6:
             raise MotionControlError(f"q_t={self.q_t!r}: must be a unit quaternion")
         object.__setattr__(self, "q_t", unit(self.q_t))
+
+    @classmethod
+    def unchecked(
+        cls, qdot: Array, B: Array, J: Array, jdot_qdot: Array, n: Array, p_t: Array, q_t: Array
+    ) -> ArmState:
+        """Build without validation, for float arrays of the right shapes and a unit ``q_t``
+        straight from a model or simulator (hot loops; the caller checks the result)."""
+        obj = object.__new__(cls)
+        for name, value in (("qdot", qdot), ("B", B), ("J", J), ("jdot_qdot", jdot_qdot)):
+            object.__setattr__(obj, name, value)
+        for name, value in (("n", n), ("p_t", p_t), ("q_t", q_t)):
+            object.__setattr__(obj, name, value)
+        return obj
 
     @property
     def dof(self) -> int:
@@ -151,6 +172,18 @@ class InverseDynamicsConfig:
             if not is_finite_real(value) or not value > 0.0:
                 raise MotionControlError(f"{name}={value!r}: must be a finite number > 0")
 
+    @functools.cached_property
+    def row_mask(self) -> NDArray[np.bool_] | None:
+        """Boolean mask of :attr:`axes`, or None when all six rows are controlled."""
+        return None if all(self.axes) else np.array(self.axes)
+
+    @functools.cached_property
+    def threshold_shift(self) -> Array:
+        """``singular_threshold² I`` of the controlled rows' size (read-only)."""
+        shift = self.singular_threshold**2 * np.eye(sum(self.axes))
+        shift.setflags(write=False)
+        return shift
+
 
 @dataclass(frozen=True)
 class TrackingGains:
@@ -195,6 +228,27 @@ def pose_error(reference: FrameState, p_t: Array, q_t: Array) -> Array:
     return np.concatenate([reference.p - p_t, 2.0 * (R_t @ quat_error(reference.q, q_t))])
 
 
+def _pinv_apply(J: Array, b: Array, config: InverseDynamicsConfig) -> Array:
+    """``damped_pinv(J, config.singular_threshold, config.max_damping) @ b``.
+
+    When every singular value of ``J`` exceeds the threshold no damping applies and the damped
+    pseudo-inverse is ``Jᵀ (J Jᵀ)⁻¹``: a Cholesky factorisation of ``J Jᵀ - threshold² I``
+    succeeds exactly then, and two LAPACK calls (about 1 µs each) replace the SVD. Otherwise
+    (near a singularity, or more rows than joints) the SVD of :func:`damped_pinv` is used.
+    """
+    A = J @ J.T
+    if (
+        A.shape == config.threshold_shift.shape
+        and lapack.dpotrf(A - config.threshold_shift)[1] == 0
+    ):
+        _, x, info = lapack.dposv(A, b)
+        if info == 0:
+            solved: Array = J.T @ x
+            return solved
+    out: Array = damped_pinv(J, config.singular_threshold, config.max_damping) @ b
+    return out
+
+
 def task_torque(
     arm: ArmState,
     command: TaskCommand,
@@ -202,16 +256,52 @@ def task_torque(
     qdot_ref: Array | None = None,
 ) -> Array:
     """Joint torques ``τ`` (n) realising ``command`` (module docstring; ``q̇_ref`` rad/s)."""
-    rows = np.array(config.axes)
-    J = arm.J[rows]
-    J_pinv = damped_pinv(J, config.singular_threshold, config.max_damping)
-    qdd = J_pinv @ (command.accel[rows] - arm.jdot_qdot[rows])
+    ref = None
+    if config.null_damping > 0.0 and qdot_ref is not None:
+        ref = _array("qdot_ref", qdot_ref, (arm.dof,))
+    # q̈* = J⁺ b + (I - J⁺J) y = y + J⁺ (b - J y) with y = k_null (q̇_ref - q̇): one solve
+    b = command.accel - arm.jdot_qdot
+    rows = config.row_mask
+    J = arm.J if rows is None else arm.J[rows]
+    if rows is not None:
+        b = b[rows]
     if config.null_damping > 0.0:
-        ref = np.zeros(arm.dof) if qdot_ref is None else _array("qdot_ref", qdot_ref, (arm.dof,))
-        null = np.eye(arm.dof) - J_pinv @ J
-        qdd = qdd + null @ (config.null_damping * (ref - arm.qdot))
+        y = config.null_damping * (-arm.qdot if ref is None else ref - arm.qdot)
+        qdd = y + _pinv_apply(J, b - J @ y, config)
+    else:
+        qdd = _pinv_apply(J, b, config)
     out: Array = arm.B @ qdd + arm.n + arm.J.T @ command.wrench
     return out
+
+
+def _tracking_accel(
+    reference: FrameState, arm: ArmState, gains: TrackingGains, v_offset: Array | None
+) -> Array:
+    """``a_ref + K_D ė + K_P e`` of :func:`tracking_command`, on floats (hot loop)."""
+    pcx, pcy, pcz = reference.p.tolist()
+    ptx, pty, ptz = arm.p_t.tolist()
+    q_t = arm.q_t.tolist()
+    ex, ey, ez = quat_error_tuple(reference.q.tolist(), q_t)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(q_t)
+    e = (
+        pcx - ptx, pcy - pty, pcz - ptz,
+        2.0 * (r00 * ex + r01 * ey + r02 * ez),
+        2.0 * (r10 * ex + r11 * ey + r12 * ez),
+        2.0 * (r20 * ex + r21 * ey + r22 * ez),
+    )  # fmt: skip
+    twist_ref = reference.v.tolist() + reference.omega.tolist()
+    if v_offset is not None:
+        twist_ref = [a + b for a, b in zip(twist_ref, v_offset.tolist(), strict=True)]
+    twist = (arm.J @ arm.qdot).tolist()
+    rate = reference.a.tolist() + reference.alpha.tolist()
+    return np.array(
+        [
+            r + kd * (tr - tw) + kp * ei
+            for r, kd, tr, tw, kp, ei in zip(
+                rate, gains.K_D, twist_ref, twist, gains.K_P, e, strict=True
+            )
+        ]
+    )
 
 
 def tracking_command(
@@ -225,12 +315,8 @@ def tracking_command(
 
     ``v_offset`` (6, m/s and rad/s, world) is added to the reference twist (avoidance hook).
     """
-    e = pose_error(reference, arm.p_t, arm.q_t)
-    twist_ref = reference.twist()
-    if v_offset is not None:
-        twist_ref = twist_ref + _array("v_offset", v_offset, (6,))
-    e_dot = twist_ref - arm.tool_twist()
-    accel = reference.twist_rate() + np.array(gains.K_D) * e_dot + np.array(gains.K_P) * e
+    offset = None if v_offset is None else _array("v_offset", v_offset, (6,))
+    accel = _tracking_accel(reference, arm, gains, offset)
     wrench = np.zeros(6) if wrench_measured is None else -_array("wrench", wrench_measured, (6,))
     return TaskCommand(accel=accel, wrench=wrench)
 

@@ -35,7 +35,15 @@ Measurements (one stacked update, any part optional):
   update is invariant under this invertible change of measurement coordinates).
 
 Non-finite measurements are counted and skipped; the state is never touched by them.
-Pure numpy; no simulator, no clock, no prints.
+Cost (the filter runs inside a 1 kHz control loop, so a frame's work must fit in a fraction
+of a millisecond): the normalisation's Jacobian is folded into the prediction's and the Joseph
+update's products instead of a pass of its own; the landmarks' predictions and Jacobians come
+from one product with a 4x24 "feature map" (:func:`_feature_map`), built on floats; ``S`` is
+solved by Cholesky through LAPACK directly. :meth:`ObjectPoseEkf.prepare` computes the next
+prediction and that linearisation ahead of time (a control loop calls it the tick before a
+frame) without changing the filter; the results are bit-for-bit those without it.
+
+numpy and SciPy's LAPACK wrappers; no simulator, no clock, no prints.
 """
 
 from __future__ import annotations
@@ -47,13 +55,24 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 from common.camera import PinholeCamera
-from common.geometry import Array, hat, inverse, make_pose
-from common.quaternion import quat_from_matrix, quat_to_matrix
+from common.geometry import Array, inverse, make_pose
+from common.quaternion import (
+    Quat,
+    Vec3,
+    quat_from_matrix,
+    quat_multiply_tuple,
+    quat_rotation_tuple,
+    quat_to_matrix,
+)
+
+Floats = tuple[float, ...]  # a small matrix, row-major, on floats
 
 STATE_DIM = 13
 POSE_DIM = 7  # measurements depend on [o; q] only
+_SAME_DT_S = 1e-12  # a prepared prediction serves a predict() whose step is this close
 _I13 = np.eye(STATE_DIM)
 
 # The paper's Q: only the velocities get process noise, (m/s)² and (rad/s)² per sample.
@@ -206,6 +225,29 @@ def _exp_quat_and_jacobian(zeta: Array) -> tuple[Array, Array]:
     return dq, J
 
 
+def _exp_quat_and_jacobian_tuple(
+    zx: float, zy: float, zz: float
+) -> tuple[Quat, tuple[Quat, Quat, Quat]]:
+    """:func:`_exp_quat_and_jacobian` on floats: ``δq`` and the three columns of ``∂δq/∂ζ``."""
+    theta = math.sqrt(zx * zx + zy * zy + zz * zz)
+    if theta < 1e-2:
+        t2 = theta * theta
+        k = 0.5 - t2 / 48.0 + t2 * t2 / 3840.0
+        dk = -1.0 / 24.0 + t2 / 960.0
+    else:
+        half = 0.5 * theta
+        k = math.sin(half) / theta
+        dk = (0.5 * theta * math.cos(half) - math.sin(half)) / (theta**3)
+    dq = (math.cos(0.5 * theta), k * zx, k * zy, k * zz)
+    h = -0.5 * k
+    columns = (
+        (h * zx, k + dk * (zx * zx), dk * (zy * zx), dk * (zz * zx)),
+        (h * zy, dk * (zx * zy), k + dk * (zy * zy), dk * (zz * zy)),
+        (h * zz, dk * (zx * zz), dk * (zy * zz), k + dk * (zz * zz)),
+    )
+    return dq, columns
+
+
 def process_model(w: Array, dt_s: float) -> tuple[Array, Array]:
     """Constant-velocity step: the next state (quaternion not renormalised) and ``F = ∂w'/∂w``."""
     q = w[3:7]
@@ -221,56 +263,142 @@ def process_model(w: Array, dt_s: float) -> tuple[Array, Array]:
     return w_next, F
 
 
+def _normalisation(q: Sequence[float]) -> tuple[Quat, Array]:
+    """``q / |q|`` and the normalisation's Jacobian ``(I - u uᵀ) / |q|`` (4x4)."""
+    w, x, y, z = q
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    u = (w / norm, x / norm, y / norm, z / norm)
+    T = np.array([[(i == j) - a * b for j, b in enumerate(u)] for i, a in enumerate(u)])
+    T /= norm
+    return u, T
+
+
+def _frame_tuple(q: Sequence[float]) -> tuple[Floats, Floats]:
+    """``R(q/|q|)`` and ``G = 4 Eᵀ`` (:func:`_rotation_and_tangent`) as row-major floats."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    G = (-x, w, z, -y, -y, -z, w, x, -z, y, -x, w)
+    return quat_rotation_tuple((w, x, y, z)), tuple(2.0 * v for v in G)
+
+
 def _rotation_and_tangent(q: Array) -> tuple[Array, Array]:
     """``R(q/|q|)`` and ``G = 4 Eᵀ`` (3x4) mapping a quaternion step to the body rotation.
 
     A tangent step ``δq = E δθ`` rotates by the body vector ``δθ = G δq`` (``EᵀE = I/4``); ``G``
     annihilates the radial step ``q``, as the normalisation demands.
     """
-    w, x, y, z = (float(v) for v in q / math.sqrt(float(q @ q)))
-    R = quat_to_matrix(np.array([w, x, y, z]))
-    G = np.array([[-x, w, z, -y], [-y, -z, w, x], [-z, y, -x, w]])
-    G *= 2.0
-    return R, G
+    R, G = _frame_tuple(q.tolist())
+    return np.array(R).reshape(3, 3), np.array(G).reshape(3, 4)
 
 
-def _cross_rows(p: Array, A: Array) -> Array:
-    """``cross(p_i, a) = a @ -hat(p_i)`` for every row ``a`` of ``A[i]``; p (k, 3), A (k, r, 3)."""
-    p0, p1, p2 = p[:, None, 0], p[:, None, 1], p[:, None, 2]
-    a0, a1, a2 = A[..., 0], A[..., 1], A[..., 2]
-    return np.stack([p1 * a2 - p2 * a1, p2 * a0 - p0 * a2, p0 * a1 - p1 * a0], axis=-1)
+def _feature_map(R: Floats, G: Floats, o: Sequence[float], g_cw: Array) -> Array:
+    """``W`` (4, 24) with ``[1, pᵀ] W = [p_cᵀ, vec(D)ᵀ]`` for a landmark ``p`` (object frame):
+    its camera-frame position ``p_c = R_co p + t_co`` and ``D = ∂p_c/∂[o; q]`` (3x7, row-major).
+
+    A body rotation δθ moves the point by ``R (δθ × p) = -R hat(p) δθ``, so
+    ``D = [R_cw, -R_co hat(p) G]``: affine in ``p``, hence one product serves all landmarks.
+    Row ``k`` of ``-R_co hat(e_k) G`` is ``R_co[r] × G[:, j]`` for entry ``(r, j)``. Built on
+    floats with one array allocation (it runs at the camera rate inside the 1 kHz loop).
+    """
+    (c00, c01, c02, tx), (c10, c11, c12, ty), (c20, c21, c22, tz), _ = g_cw.tolist()
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    ox, oy, oz = o
+    # R_co = R_cw R, t_co = R_cw o + t_cw
+    a00 = c00 * r00 + c01 * r10 + c02 * r20
+    a01 = c00 * r01 + c01 * r11 + c02 * r21
+    a02 = c00 * r02 + c01 * r12 + c02 * r22
+    a10 = c10 * r00 + c11 * r10 + c12 * r20
+    a11 = c10 * r01 + c11 * r11 + c12 * r21
+    a12 = c10 * r02 + c11 * r12 + c12 * r22
+    a20 = c20 * r00 + c21 * r10 + c22 * r20
+    a21 = c20 * r01 + c21 * r11 + c22 * r21
+    a22 = c20 * r02 + c21 * r12 + c22 * r22
+    rows_co = ((a00, a01, a02), (a10, a11, a12), (a20, a21, a22))
+    cols_g = tuple(zip(G[0:4], G[4:8], G[8:12], strict=True))  # the 4 columns of G
+    W0 = [
+        c00 * ox + c01 * oy + c02 * oz + tx,
+        c10 * ox + c11 * oy + c12 * oz + ty,
+        c20 * ox + c21 * oy + c22 * oz + tz,
+        c00, c01, c02, 0.0, 0.0, 0.0, 0.0,
+        c10, c11, c12, 0.0, 0.0, 0.0, 0.0,
+        c20, c21, c22, 0.0, 0.0, 0.0, 0.0,
+    ]  # fmt: skip
+    Wk: list[list[float]] = [[a00, a10, a20], [a01, a11, a21], [a02, a12, a22]]  # R_coᵀ rows
+    for x0, x1, x2 in rows_co:
+        crosses = [
+            (x1 * g2 - x2 * g1, x2 * g0 - x0 * g2, x0 * g1 - x1 * g0) for g0, g1, g2 in cols_g
+        ]
+        for k in range(3):
+            Wk[k] += [0.0, 0.0, 0.0, *(c[k] for c in crosses)]
+    return np.array([W0, *Wk])
+
+
+def _project(rows: Array, camera: PinholeCamera) -> tuple[Array, Array]:
+    """Features (2k,) px and their Jacobian w.r.t. ``[o; q]`` (2k, 7) from the rows
+    ``[p_c, vec(D)]`` (k, 24) of :func:`_feature_map`."""
+    k = rows.shape[0]
+    iz = 1.0 / rows[:, 2]
+    xz, yz = rows[:, 0] * iz, rows[:, 1] * iz
+    f = np.empty((k, 2))
+    f[:, 0] = camera.fx * xz + camera.cx
+    f[:, 1] = camera.fy * yz + camera.cy
+    D = rows[:, 3:].reshape(k, 3, POSE_DIM)
+    # the pinhole's ∂f/∂p_c rows applied to D
+    H = np.empty((k, 2, POSE_DIM))
+    H[:, 0] = (camera.fx * iz)[:, None] * (D[:, 0] - xz[:, None] * D[:, 2])
+    H[:, 1] = (camera.fy * iz)[:, None] * (D[:, 1] - yz[:, None] * D[:, 2])
+    return f.reshape(-1), H.reshape(2 * k, POSE_DIM)
 
 
 def _features7(
     R: Array, G: Array, o: Array, pts: Array, camera: PinholeCamera, g_cw: Array
 ) -> tuple[Array, Array]:
     """Features (2k,) and their Jacobian w.r.t. ``[o; q]`` (2k, 7)."""
-    R_cw = g_cw[:3, :3]
-    R_co = R_cw @ R
-    pc = pts @ R_co.T + (R_cw @ o + g_cw[:3, 3])
-    iz = 1.0 / pc[:, 2]
-    xz, yz = pc[:, 0] * iz, pc[:, 1] * iz
-    k = pts.shape[0]
-    f = np.empty((k, 2))
-    f[:, 0] = camera.fx * xz + camera.cx
-    f[:, 1] = camera.fy * yz + camera.cy
-    # ∂f/∂p_c R_cw: the derivative w.r.t. the object's origin in the world
-    H_o = np.empty((k, 2, 3))
-    H_o[:, 0] = (camera.fx * iz)[:, None] * (R_cw[0] - xz[:, None] * R_cw[2])
-    H_o[:, 1] = (camera.fy * iz)[:, None] * (R_cw[1] - yz[:, None] * R_cw[2])
-    # a body rotation δθ moves a point by R (δθ x p) = -R hat(p) δθ, i.e. H_o R (-hat p)
-    H_theta = _cross_rows(pts, H_o @ R)
-    H = np.empty((2 * k, POSE_DIM))
-    H[:, 0:3] = H_o.reshape(2 * k, 3)
-    H[:, 3:7] = H_theta.reshape(2 * k, 3) @ G
-    return f.reshape(-1), H
+    W = _feature_map(tuple(R.ravel().tolist()), tuple(G.ravel().tolist()), o.tolist(), g_cw)
+    return _project(pts @ W[1:] + W[0], camera)
+
+
+def _normal_rows(R: Floats, G: Floats, normal_o: Sequence[float]) -> tuple[Vec3, Floats]:
+    """``n̂ = R n°`` and the quaternion part of its Jacobian, ``-R hat(n°) G`` (3x4 row-major)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    a, b, c = normal_o
+    n_hat = (r00 * a + r01 * b + r02 * c, r10 * a + r11 * b + r12 * c, r20 * a + r21 * b + r22 * c)
+    # M = R hat(n°), row by row
+    m = (
+        (r01 * c - r02 * b, r02 * a - r00 * c, r00 * b - r01 * a),
+        (r11 * c - r12 * b, r12 * a - r10 * c, r10 * b - r11 * a),
+        (r21 * c - r22 * b, r22 * a - r20 * c, r20 * b - r21 * a),
+    )
+    H = tuple(
+        -(mi0 * G[j] + mi1 * G[4 + j] + mi2 * G[8 + j]) for mi0, mi1, mi2 in m for j in range(4)
+    )
+    return n_hat, H
 
 
 def _normal7(R: Array, G: Array, normal_o: Array) -> tuple[Array, Array]:
     """``R n°`` (3,) and its Jacobian w.r.t. ``[o; q]`` (3, 7): ``[0, -R hat(n°) G]``."""
+    n_hat, Hq = _normal_rows(
+        tuple(R.ravel().tolist()), tuple(G.ravel().tolist()), normal_o.tolist()
+    )
     H = np.zeros((3, POSE_DIM))
-    H[:, 3:7] = -(R @ hat(normal_o)) @ G
-    return R @ normal_o, H
+    H[:, 3:7] = np.array(Hq).reshape(3, 4)
+    return np.array(n_hat), H
+
+
+def _residual_row(
+    n_hat: Vec3, Hq: Floats, o: Sequence[float], tip_w: Sequence[float], offset_m: float
+) -> tuple[float, list[float]]:
+    """The decorrelated δ' residual's prediction and (7,) Jacobian (:func:`_residual7`)."""
+    ox, oy, oz = o
+    px, py, pz = tip_w
+    nx, ny, nz = n_hat
+    d = (nx * ox + ny * oy + nz * oz) + offset_m
+    row = [nx, ny, nz]
+    for j in range(4):
+        h0, h1, h2 = Hq[j], Hq[4 + j], Hq[8 + j]
+        row.append((ox * h0 + oy * h1 + oz * h2) - (px * h0 + py * h1 + pz * h2))
+    return d - (px * nx + py * ny + pz * nz), row
 
 
 def _pad13(H7: Array) -> Array:
@@ -291,7 +419,7 @@ def feature_model(
 def normal_model(w: Array, normal_o: Array) -> tuple[Array, Array]:
     """Predicted contact normal ``R_wo n°`` (3,) and its Jacobian (3, 13), eq. 10 and 14."""
     R, G = _rotation_and_tangent(w[3:7])
-    n, H7 = _normal7(R, G, normal_o)
+    n, H7 = _normal7(R, G, np.asarray(normal_o, dtype=float))
     return n, _pad13(H7)
 
 
@@ -307,16 +435,9 @@ def delta_model(w: Array, normal_o: Array, offset_m: float = 0.0) -> tuple[float
     Equals eq. 18 of the paper: the tip's component along the normal is the plane's offset.
     """
     R, G = _rotation_and_tangent(w[3:7])
-    n_hat, Hn7 = _normal7(R, G, normal_o)
+    n_hat, Hn7 = _normal7(R, G, np.asarray(normal_o, dtype=float))
     d, H7 = _delta7(n_hat, Hn7, w[0:3], offset_m)
     return d, _pad13(H7)
-
-
-def _residual7(
-    n_hat: Array, Hn7: Array, o: Array, tip_w: Array, offset_m: float
-) -> tuple[float, Array]:
-    d, Hd7 = _delta7(n_hat, Hn7, o, offset_m)
-    return d - float(tip_w @ n_hat), Hd7 - tip_w @ Hn7
 
 
 def contact_residual_model(
@@ -326,24 +447,11 @@ def contact_residual_model(
 
     ``δ' = δ - p_qᵀ n_h`` of the paper's pair; ``H = H_δ - p_qᵀ H_n``.
     """
-    R, G = _rotation_and_tangent(w[3:7])
-    n_hat, Hn7 = _normal7(R, G, normal_o)
-    h, H7 = _residual7(n_hat, Hn7, w[0:3], np.asarray(tip_w, dtype=float), offset_m)
-    return h, _pad13(H7)
-
-
-def _normalize_quaternion(w: Array, P: Array) -> None:
-    """Normalise ``q`` in place and push ``P`` through the normalisation's Jacobian."""
-    q = w[3:7]
-    norm = math.sqrt(float(q @ q))
-    u = q / norm
-    G = (np.eye(4) - np.outer(u, u)) / norm
-    w[3:7] = u
-    # P ← T P Tᵀ with T = I except the quaternion block G
-    P[3:7, :] = G @ P[3:7, :]
-    P[:, 3:7] = P[:, 3:7] @ G.T
-    P += P.T
-    P *= 0.5
+    R, G = _frame_tuple(w[3:7].tolist())
+    n_hat, Hq = _normal_rows(R, G, np.asarray(normal_o, dtype=float).tolist())
+    tip = np.asarray(tip_w, dtype=float).tolist()
+    h, H7 = _residual_row(n_hat, Hq, w[0:3].tolist(), tip, offset_m)
+    return h, _pad13(np.array(H7))
 
 
 @dataclass
@@ -392,12 +500,22 @@ class ObjectPoseEkf:
         self.camera = camera
         self.landmarks_o = lm
         self.surface_normal_o = n / np.linalg.norm(n)
+        self._normal_o: Vec3 = tuple(self.surface_normal_o.tolist())
+        self._landmarks_h = np.hstack([np.ones((lm.shape[0], 1)), lm])  # [1, p] rows
+        self._all_ids = list(range(lm.shape[0]))
         self.surface_offset_m = float(surface_offset_m)
         self.g_wc = g
         self._g_cw = inverse(g)
         self._w = w0
         self._P = spec.initial_covariance(w0[3:7])
         self._q_noise = np.asarray(spec.process_noise_diag, dtype=float)
+        # Q's quaternion block goes through the normalisation's Jacobian, the rest does not
+        self._q_noise_outside_q = self._q_noise.copy()
+        self._q_noise_outside_q[3:7] = 0.0
+        self._q_noise_q = self._q_noise[3:7].copy() if self._q_noise[3:7].any() else None
+        self._noise_cache: dict[tuple[int, bool], Array] = {}
+        self._linearization: _Linearization | None = None  # at the current state
+        self._pending: _Prediction | None = None  # from prepare(), not yet taken by predict()
         self._stats = UpdateStats()
         self._counters = _Counters()
 
@@ -444,15 +562,82 @@ class ObjectPoseEkf:
 
     # -- filter steps ---------------------------------------------------------------------
     def predict(self, dt_s: float | None = None) -> None:
-        """Propagate by ``dt_s`` seconds (default ``T_s``); ``Q`` scales with ``dt_s / T_s``."""
+        """Propagate by ``dt_s`` seconds (default ``T_s``); ``Q`` scales with ``dt_s / T_s``.
+
+        Takes the result of :meth:`prepare` when that was called for this state and this
+        ``dt_s`` (within 1e-12 s).
+        """
+        dt = self._check_dt(dt_s)
+        pending, self._pending = self._pending, None
+        if pending is not None and abs(pending.dt_s - dt) <= _SAME_DT_S:
+            self._w, self._P, self._linearization = pending.w, pending.P, pending.linearization
+        else:
+            self._w, self._P = self._predicted(dt)
+            self._linearization = None
+
+    def prepare(self, dt_s: float | None = None) -> None:
+        """Compute ahead of time what ``predict(dt_s)`` and the next :meth:`update`'s feature
+        linearisation will need, without changing the filter (its state, covariance and
+        statistics stay as they are until :meth:`predict` is called).
+
+        A 1 kHz loop calls this the tick before a camera frame is due, so that tick and the
+        frame's own tick share the filter's work; the results are the same as without it.
+        """
+        dt = self._check_dt(dt_s)
+        w, P = self._predicted(dt)
+        self._pending = _Prediction(dt, w, P, self._linearize(w))
+
+    def _check_dt(self, dt_s: float | None) -> float:
         dt = self.spec.sample_time_s if dt_s is None else float(dt_s)
         if not (math.isfinite(dt) and 0.0 <= dt <= 10.0):
             raise PoseEkfError(f"dt_s={dt_s!r} is outside the allowed range [0, 10] s")
-        w_next, F = process_model(self._w, dt)
-        P = F @ self._P @ F.T
-        P.flat[:: STATE_DIM + 1] += self._q_noise * (dt / self.spec.sample_time_s)
-        _normalize_quaternion(w_next, P)
-        self._w, self._P = w_next, P
+        return dt
+
+    def _predicted(self, dt: float) -> tuple[Array, Array]:
+        """The state and covariance ``dt`` seconds on (the filter is not changed)."""
+        # process_model and the normalisation on floats, with T (the normalisation's Jacobian)
+        # folded into F: P <- (T F) P (T F)ᵀ + T Q Tᵀ in two 13x13 products
+        ox, oy, oz, qw, qx, qy, qz, vx, vy, vz, wx, wy, wz = self._w.tolist()
+        dq, dq_dzeta = _exp_quat_and_jacobian_tuple(wx * dt, wy * dt, wz * dt)
+        q = (qw, qx, qy, qz)
+        q_next = quat_multiply_tuple(dq, q)  # exp(ω dt) ⊗ q
+        # ∂q'/∂ζ = R(q) ∂δq/∂ζ: each column is that column ⊗ q
+        c0, c1, c2 = (quat_multiply_tuple(col, q) for col in dq_dzeta)
+        dw, dx, dy, dz = dq
+        left_and_rate = np.array(
+            [
+                [dw, -dx, -dy, -dz, dt * c0[0], dt * c1[0], dt * c2[0]],
+                [dx, dw, -dz, dy, dt * c0[1], dt * c1[1], dt * c2[1]],
+                [dy, dz, dw, -dx, dt * c0[2], dt * c1[2], dt * c2[2]],
+                [dz, -dy, dx, dw, dt * c0[3], dt * c1[3], dt * c2[3]],
+            ]
+        )  # [L(δq) | dt R(q) ∂δq/∂ζ]: rows 3:7 of F
+        u, T_q = _normalisation(q_next)
+        A = _I13.copy()
+        A[0, 7] = A[1, 8] = A[2, 9] = dt
+        TF_q = T_q @ left_and_rate
+        A[3:7, 3:7] = TF_q[:, :4]
+        A[3:7, 10:13] = TF_q[:, 4:]
+        P = A @ self._P @ A.T
+        scale = dt / self.spec.sample_time_s
+        P.flat[:: STATE_DIM + 1] += self._q_noise_outside_q * scale
+        if self._q_noise_q is not None:
+            P[3:7, 3:7] += (T_q * (self._q_noise_q * scale)) @ T_q.T
+        P += P.T
+        P *= 0.5
+        w = np.array([ox + dt * vx, oy + dt * vy, oz + dt * vz, *u, vx, vy, vz, wx, wy, wz])
+        return w, P
+
+    def _linearize(self, w: Array) -> _Linearization:
+        """Every landmark's predicted feature and Jacobian at the state ``w``."""
+        R, G = _frame_tuple(w[3:7].tolist())
+        rows = self._landmarks_h @ _feature_map(R, G, w[0:3].tolist(), self._g_cw)
+        # points predicted behind the camera would give a meaningless linearisation
+        in_front = rows[:, 2] > self.spec.min_depth_m
+        if in_front.all():
+            f, H = _project(rows, self.camera)
+            return _Linearization(R, G, rows, in_front, f, H)
+        return _Linearization(R, G, rows, in_front, None, None)
 
     def update(
         self,
@@ -462,20 +647,21 @@ class ObjectPoseEkf:
     ) -> UpdateStats:
         """Fuse the visible features (k, 2) px of landmark ``ids`` (k,) and, in contact, the
         force/kinematics measurement. Non-finite parts are skipped and counted."""
+        self._pending = None  # prepared for the state before this update
+        lin = self._linearization
+        if lin is None:
+            lin = self._linearization = self._linearize(self._w)
         blocks_nu: list[Array] = []
         blocks_H: list[Array] = []
-        blocks_r: list[Array] = []
         used, rejected = 0, 0
-        R, G = _rotation_and_tangent(self._w[3:7])  # one linearisation point for all parts
         if features_px is not None and ids is not None:
-            nu, H, used, rejected = self._feature_rows(R, G, features_px, ids)
+            nu, H, used, rejected = self._feature_rows(lin, features_px, ids)
             if used:
                 blocks_nu.append(nu)
                 blocks_H.append(H)
-                blocks_r.append(np.full(nu.size, self.spec.feature_variance_px2))
         contact_used = contact_rejected = False
         if contact is not None:
-            rows = self._contact_rows(R, G, contact)
+            rows = self._contact_rows(lin.R, lin.G, contact)
             if rows is None:
                 contact_rejected = True
                 self._counters.contacts_rejected += 1
@@ -483,17 +669,15 @@ class ObjectPoseEkf:
                 contact_used = True
                 blocks_nu.append(rows[0])
                 blocks_H.append(rows[1])
-                blocks_r.append(
-                    np.array([self.spec.normal_variance] * 3 + [self.spec.delta_variance_m2])
-                )
         self._counters.features_rejected += rejected
         nis = 0.0
         dof = 0
         if blocks_nu:
-            nu = np.concatenate(blocks_nu)
-            H7 = np.concatenate(blocks_H)
-            r = np.concatenate(blocks_r)
-            result = self._apply(nu, H7, r)
+            if len(blocks_nu) == 1:
+                nu, H7 = blocks_nu[0], blocks_H[0]
+            else:
+                nu, H7 = np.concatenate(blocks_nu), np.concatenate(blocks_H)
+            result = self._apply(nu, H7, self._noise(2 * used, contact_used))
             if result is None:
                 self._counters.updates_rejected += 1
                 used, contact_used = 0, False
@@ -510,8 +694,25 @@ class ObjectPoseEkf:
         return self._stats
 
     # -- internals ------------------------------------------------------------------------
+    def _noise(self, feature_rows: int, contact: bool) -> Array:
+        """Diagonal of R for that many feature rows and, if ``contact``, the 4 contact rows."""
+        key = (feature_rows, contact)
+        r = self._noise_cache.get(key)
+        if r is None:
+            spec = self.spec
+            parts = [spec.feature_variance_px2] * feature_rows
+            if contact:
+                parts += [spec.normal_variance] * 3 + [spec.delta_variance_m2]
+            r = np.array(parts)
+            r.setflags(write=False)
+            self._noise_cache[key] = r
+        return r
+
     def _feature_rows(
-        self, R: Array, G: Array, features_px: Array, ids: Sequence[int] | NDArray[np.integer[Any]]
+        self,
+        lin: _Linearization,
+        features_px: Array,
+        ids: Sequence[int] | NDArray[np.integer[Any]],
     ) -> tuple[Array, Array, int, int]:
         px = np.asarray(features_px, dtype=float)
         idx = np.asarray(ids).reshape(-1)
@@ -519,29 +720,30 @@ class ObjectPoseEkf:
             raise PoseEkfError(
                 f"features_px must be (k, 2) matching ids ({idx.size},), got {px.shape}"
             )
-        if idx.size and (
-            not np.issubdtype(idx.dtype, np.integer)
-            or idx.min() < 0
-            or idx.max() >= self.landmarks_o.shape[0]
+        id_list = idx.tolist()
+        n_landmarks = self.landmarks_o.shape[0]
+        if id_list and (
+            idx.dtype.kind not in "iu" or min(id_list) < 0 or max(id_list) >= n_landmarks
         ):
-            raise PoseEkfError(
-                f"ids must be integers in [0, {self.landmarks_o.shape[0]}), got {idx}"
-            )
-        finite = np.isfinite(px).all(axis=1)
-        pts = self.landmarks_o[idx]
-        # points predicted behind the camera would give a meaningless linearisation
-        depth = pts @ (self._g_cw[2, :3] @ R) + (
-            self._g_cw[2, :3] @ self._w[0:3] + self._g_cw[2, 3]
-        )
-        keep = finite & (depth > self.spec.min_depth_m)
-        rejected = int(idx.size - np.count_nonzero(keep))
-        if not keep.any():
+            raise PoseEkfError(f"ids must be integers in [0, {n_landmarks}), got {idx}")
+        # a sum is non-finite iff some entry is (or it overflowed: then look row by row)
+        finite = math.isfinite(float(px.sum()))
+        f_all, H_all = lin.f, lin.H
+        if finite and f_all is not None and H_all is not None and id_list == self._all_ids:
+            # the usual frame: every landmark, in order, all in front of the camera
+            return px.reshape(-1) - f_all, H_all, idx.size, 0
+        keep = lin.in_front[idx]
+        if not finite:
+            keep &= np.isfinite(px).all(axis=1)
+        n_keep = int(np.count_nonzero(keep))
+        rejected = idx.size - n_keep
+        if n_keep == 0:
             return np.empty(0), np.empty((0, POSE_DIM)), 0, rejected
-        f, H = _features7(R, G, self._w[0:3], pts[keep], self.camera, self._g_cw)
-        return px[keep].reshape(-1) - f, H, int(np.count_nonzero(keep)), rejected
+        f, H = _project(lin.rows[idx[keep]], self.camera)
+        return px[keep].reshape(-1) - f, H, n_keep, rejected
 
     def _contact_rows(
-        self, R: Array, G: Array, contact: ContactMeasurement
+        self, R: Floats, G: Floats, contact: ContactMeasurement
     ) -> tuple[Array, Array] | None:
         h = np.asarray(contact.force_w, dtype=float).reshape(-1)
         p = np.asarray(contact.tip_w, dtype=float).reshape(-1)
@@ -549,42 +751,89 @@ class ObjectPoseEkf:
             raise PoseEkfError(
                 f"contact force_w and tip_w must be 3-vectors, got {h.size}, {p.size}"
             )
+        hx, hy, hz = h.tolist()
+        tip = p.tolist()
         # a sum is non-finite iff some entry is (inf - inf is nan)
-        if not math.isfinite(float(h.sum()) + float(p.sum())):
+        if not math.isfinite(hx + hy + hz + tip[0] + tip[1] + tip[2]):
             return None
-        h_norm = math.sqrt(float(h @ h))
+        h_norm = math.sqrt(hx * hx + hy * hy + hz * hz)
         if not h_norm > max(self.spec.min_contact_force_n, 1e-12):
             return None
-        n_pred, Hn = _normal7(R, G, self.surface_normal_o)
-        c_pred, Hc = _residual7(n_pred, Hn, self._w[0:3], p, self.surface_offset_m)
-        nu = np.empty(4)
-        nu[0:3] = h / h_norm - n_pred
-        nu[3] = 0.0 - c_pred  # the decorrelated δ' is identically zero
-        H = np.empty((4, POSE_DIM))
-        H[0:3] = Hn
-        H[3] = Hc
+        n_pred, Hq = _normal_rows(R, G, self._normal_o)
+        c_pred, Hc = _residual_row(n_pred, Hq, self._w[0:3].tolist(), tip, self.surface_offset_m)
+        nx, ny, nz = n_pred
+        # the decorrelated δ' is identically zero: its residual is -c_pred
+        nu = np.array([hx / h_norm - nx, hy / h_norm - ny, hz / h_norm - nz, 0.0 - c_pred])
+        H = np.array(
+            [[0.0, 0.0, 0.0, *Hq[0:4]], [0.0, 0.0, 0.0, *Hq[4:8]], [0.0, 0.0, 0.0, *Hq[8:12]], Hc]
+        )
         return nu, H
 
     def _apply(self, nu: Array, H7: Array, r: Array) -> float | None:
-        """Joseph-form update with a Jacobian that is zero on the velocities; returns the NIS."""
+        """Joseph-form update with a Jacobian that is zero on the velocities; returns the NIS.
+
+        The quaternion's normalisation ``T`` is folded into the Joseph products:
+        ``P <- (T (I - K H)) P (T (I - K H))ᵀ + (T K) R (T K)ᵀ``.
+        """
         P = self._P
-        PHt = P[:, :POSE_DIM] @ H7.T  # (13, m)
-        S = H7 @ PHt[:POSE_DIM]
-        S.flat[:: r.size + 1] += r
-        try:
-            sol = np.linalg.solve(S, np.column_stack([PHt.T, nu]))
-        except np.linalg.LinAlgError:
-            return None
+        m = r.size
+        rhs = np.empty((m, STATE_DIM + 1))
+        rhs[:, :STATE_DIM] = H7 @ P[:POSE_DIM]  # (P Hᵀ)ᵀ, P symmetric
+        rhs[:, STATE_DIM] = nu
+        S = rhs[:, :POSE_DIM] @ H7.T
+        S += np.diag(r)
+        # S is symmetric positive definite: Cholesky (LAPACK directly, a few µs); LU if not
+        _, sol, info = lapack.dposv(S, rhs)
+        if info != 0:
+            try:
+                sol = np.linalg.solve(S, rhs)
+            except np.linalg.LinAlgError:
+                return None
         K = sol[:, :STATE_DIM].T  # S symmetric: K = P Hᵀ S⁻¹
         nis = float(nu @ sol[:, STATE_DIM])
         w = self._w + K @ nu
-        IKH = _I13.copy()
-        IKH[:, :POSE_DIM] -= K @ H7
-        P_new = IKH @ P @ IKH.T + (K * r) @ K.T
-        if not math.isfinite(nis + float(w.sum()) + float(P_new.sum())):
+        if not math.isfinite(nis + float(w.sum())):
             return None
-        if not float(w[3:7] @ w[3:7]) > 1e-18:
+        q = w[3:7].tolist()
+        if not q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] > 1e-18:
             return None
-        _normalize_quaternion(w, P_new)
+        u, T_q = _normalisation(q)
+        A = _I13.copy()
+        A[:, :POSE_DIM] -= K @ H7
+        A[3:7] = T_q @ A[3:7]
+        TK = K.copy()
+        TK[3:7] = T_q @ K[3:7]
+        P_new = A @ P @ A.T + (TK * r) @ TK.T
+        if not math.isfinite(float(P_new.sum())):
+            return None
+        P_new += P_new.T
+        P_new *= 0.5
+        w[3:7] = u
         self._w, self._P = w, P_new
+        self._linearization = None
         return nis
+
+
+@dataclass(frozen=True, eq=False)
+class _Linearization:
+    """Every landmark's prediction at one state: ``R``, ``G`` (:func:`_frame_tuple`), the rows
+    ``[p_c, vec D]`` (n, 24) of :func:`_feature_map`, which are in front of the camera, and
+    (when all are) the features ``f`` (2n,) and Jacobian ``H`` (2n, 7)."""
+
+    R: Floats
+    G: Floats
+    rows: Array
+    in_front: NDArray[np.bool_]
+    f: Array | None
+    H: Array | None
+
+
+@dataclass(frozen=True, eq=False)
+class _Prediction:
+    """A :meth:`ObjectPoseEkf.prepare` result: ``predict(dt_s)``'s state, covariance and the
+    linearisation at that state."""
+
+    dt_s: float
+    w: Array
+    P: Array
+    linearization: _Linearization

@@ -5,16 +5,63 @@ Hamilton product, and ``q`` represents the rotation ``R(q)`` that maps body coor
 world coordinates (``R_ab`` for ``q_ab``, like ``common.geometry``). ``q`` and ``-q`` are the
 same rotation; :func:`quat_error` picks the short way round.
 
+The ``*_tuple`` functions are the same operations on plain float tuples: the per-tick control
+code (1 kHz) works on 3- and 4-vectors in Python floats, where a numpy call costs more than
+the arithmetic.
+
 Pure numpy; nothing here imports a simulator.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from common.geometry import Array, hat, so3_log
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+Rows3x3 = tuple[float, float, float, float, float, float, float, float, float]
+
+
+def _floats(v: Array | Sequence[float]) -> list[float]:
+    out: list[float] = v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]
+    return out
+
+
+def quat_multiply_tuple(a: Sequence[float], b: Sequence[float]) -> Quat:
+    """Hamilton product ``a ⊗ b`` of two float 4-sequences."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def unit_tuple(q: Sequence[float]) -> Quat:
+    """``q / |q|`` of a non-zero float 4-sequence."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return (w / n, x / n, y / n, z / n)
+
+
+def quat_rotation_tuple(q: Sequence[float]) -> Rows3x3:
+    """Row-major entries of ``R(q / |q|)`` for a float 4-sequence; ValueError if ``q ≈ 0``."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 1e-12:
+        raise ValueError(f"quaternion {q!r} has norm {n}, cannot be normalised")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
 
 
 def quat_normalize(q: Array) -> Array:
@@ -27,16 +74,7 @@ def quat_normalize(q: Array) -> Array:
 
 def quat_multiply(a: Array, b: Array) -> Array:
     """Hamilton product ``a ⊗ b`` (``R(a ⊗ b) = R(a) @ R(b)``)."""
-    aw, ax, ay, az = (float(v) for v in a)
-    bw, bx, by, bz = (float(v) for v in b)
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
+    return np.array(quat_multiply_tuple(_floats(a), _floats(b)))
 
 
 def quat_conjugate(q: Array) -> Array:
@@ -46,14 +84,7 @@ def quat_conjugate(q: Array) -> Array:
 
 def quat_to_matrix(q: Array) -> Array:
     """Rotation matrix ``R(q)`` of a unit quaternion (normalised first)."""
-    w, x, y, z = quat_normalize(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return np.array(quat_rotation_tuple(_floats(q))).reshape(3, 3)
 
 
 def quat_from_matrix(R: Array) -> Array:
@@ -63,11 +94,17 @@ def quat_from_matrix(R: Array) -> Array:
 
 def quat_from_rotvec(zeta: Array) -> Array:
     """Quaternion of the rotation ``so3_exp(zeta)`` (rad), ``w >= 0`` for ``|zeta| <= π``."""
-    theta = float(np.linalg.norm(zeta))
+    zx, zy, zz = _floats(zeta)
+    return np.array(quat_from_rotvec_tuple(zx, zy, zz))
+
+
+def quat_from_rotvec_tuple(zx: float, zy: float, zz: float) -> Quat:
+    """:func:`quat_from_rotvec` of the rotation vector ``(zx, zy, zz)`` (rad), as floats."""
+    theta = math.sqrt(zx * zx + zy * zy + zz * zz)
     half = 0.5 * theta
     # sin(θ/2)/θ with its series near 0 keeps the map smooth through the identity
     k = 0.5 - theta * theta / 48.0 if theta < 1e-6 else math.sin(half) / theta
-    return np.array([math.cos(half), k * zeta[0], k * zeta[1], k * zeta[2]])
+    return (math.cos(half), k * zx, k * zy, k * zz)
 
 
 def quat_to_rotvec(q: Array) -> Array:
@@ -87,8 +124,14 @@ def quat_error(q_desired: Array, q_actual: Array) -> Array:
     Expressed in the *actual* (body) frame; ``2 ε ≈`` the rotation vector that turns the
     actual orientation into the desired one. Zero iff the orientations agree.
     """
-    e = quat_multiply(quat_conjugate(q_actual), q_desired)
-    return -e[1:] if e[0] < 0.0 else e[1:]
+    return np.array(quat_error_tuple(_floats(q_desired), _floats(q_actual)))
+
+
+def quat_error_tuple(q_desired: Sequence[float], q_actual: Sequence[float]) -> Vec3:
+    """:func:`quat_error` of two float 4-sequences."""
+    aw, ax, ay, az = q_actual
+    ew, ex, ey, ez = quat_multiply_tuple((aw, -ax, -ay, -az), q_desired)
+    return (-ex, -ey, -ez) if ew < 0.0 else (ex, ey, ez)
 
 
 def quat_integrate(q: Array, omega_body: Array, dt_s: float) -> Array:

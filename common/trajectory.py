@@ -23,6 +23,7 @@ changes slowly, and the compliant frame and the motion loop absorb its small ste
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -220,6 +221,7 @@ class PiecewisePath:
         self.phases = tuple(phases)
         self.names = tuple(names) if names is not None else tuple(map(str, range(len(phases))))
         self._starts = np.concatenate([[0.0], np.cumsum([ph.duration_s for ph in self.phases])])
+        self._start_list: list[float] = self._starts.tolist()  # bisect beats numpy per sample
 
     @property
     def duration_s(self) -> float:
@@ -227,7 +229,7 @@ class PiecewisePath:
         return float(self._starts[-1])
 
     def _index(self, t_s: float) -> int:
-        i = int(np.searchsorted(self._starts, t_s, side="right")) - 1
+        i = bisect.bisect_right(self._start_list, t_s) - 1
         return min(max(i, 0), len(self.phases) - 1)
 
     def phase_at(self, t_s: float) -> str:

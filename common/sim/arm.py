@@ -74,6 +74,7 @@ with silenced_c_output():  # PyBullet prints a build banner when imported
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
+Rows3x3 = tuple[float, float, float, float, float, float, float, float, float]
 
 ROBOTS = ("kuka_iiwa",)
 DOF = 7
@@ -378,17 +379,20 @@ class ContactState:
     other_links_touching: int
 
 
-def _rotation_from_quaternion(x: float, y: float, z: float, w: float) -> Array:
-    """Rotation matrix of a unit quaternion in PyBullet's (x, y, z, w) order."""
+def _rotation_rows(x: float, y: float, z: float, w: float) -> Rows3x3:
+    """Row-major rotation matrix of a unit quaternion in PyBullet's (x, y, z, w) order."""
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
-    return np.array(
-        [
-            [1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)],
-            [2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)],
-            [2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)],
-        ]
-    )
+    return (
+        1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
+        2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
+        2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy),
+    )  # fmt: skip
+
+
+def _rotation_from_quaternion(x: float, y: float, z: float, w: float) -> Array:
+    """Rotation matrix of a unit quaternion in PyBullet's (x, y, z, w) order."""
+    return np.array(_rotation_rows(x, y, z, w)).reshape(3, 3)
 
 
 def _quaternion_xyzw(rotvec: Sequence[float]) -> list[float]:
@@ -423,10 +427,11 @@ class ArmWorld:
         self._g_wc_true = spec.camera.true_pose()
         self._g_wc_told = spec.camera.told_pose()
         self._g_co_true = inverse(self._g_wc_true) @ self._g_wo
+        self._true_features: tuple[Array, NDArray[np.intp]] | None = None
         self._R_wb = rotz(spec.base_yaw_rad)  # base axes → world axes, for PyBullet's Jacobian
         self._arrays: dict[str, Array] = {}  # per-state cache, cleared by step and reset
         self._qlists: tuple[list[float], list[float]] | None = None
-        self._com: tuple[Array, Array] | None = None
+        self._com: tuple[Vec3, Rows3x3] | None = None
         self._com_to_tip = spec.tool.length_m - spec.tool.com_m  # along z_s (m)
         self._tau = [0.0] * DOF
         with silenced_c_output():  # ... and argv[0]= on every connect
@@ -694,7 +699,11 @@ class ArmWorld:
 
     def set_joint_torques(self, tau: Sequence[float] | Array) -> None:
         """Hold joint torques ``tau`` (7,), N·m, applied at every physics step until changed."""
-        self._tau = _joint_vector("tau", tau).tolist()
+        arr = np.asarray(tau, dtype=float)
+        values: list[float] = arr.tolist()
+        if arr.shape != (DOF,) or not all(map(math.isfinite, values)):
+            _joint_vector("tau", tau)  # raises, naming the problem
+        self._tau = values
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps (each ``dt_s``) with the held torques."""
@@ -709,31 +718,34 @@ class ArmWorld:
         if n:
             self._invalidate()
 
-    def _tool_com_frame(self) -> tuple[Array, Array]:
-        """World position of the tool's centre of mass and ``R_ws``."""
+    def _tool_com_frame(self) -> tuple[Vec3, Rows3x3]:
+        """World position of the tool's centre of mass and ``R_ws`` (row-major), as floats."""
         if self._com is None:
             self._check_open()
             ls = self._link_state()
-            self._com = (np.array(ls[0]), _rotation_from_quaternion(*ls[1]))
+            x, y, z = ls[0]
+            self._com = ((x, y, z), _rotation_rows(*ls[1]))
         return self._com
+
+    def _tool_axis_pose(self, offset_m: float) -> Array:
+        """Pose with the tool's axes at ``offset_m`` along z_s from its centre of mass."""
+        (x, y, z), (r00, r01, r02, r10, r11, r12, r20, r21, r22) = self._tool_com_frame()
+        return np.array(
+            [
+                [r00, r01, r02, x + offset_m * r02],
+                [r10, r11, r12, y + offset_m * r12],
+                [r20, r21, r22, z + offset_m * r22],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
 
     def sensor_pose(self) -> Array:
         """``g_ws`` (4x4): pose of the sensor (tool link) frame on the flange."""
-
-        def compute() -> Array:
-            com, R = self._tool_com_frame()
-            return make_pose(R, com - self._tool_load.com_s_m[2] * R[:, 2])
-
-        return self._memo("g_ws", compute)
+        return self._memo("g_ws", lambda: self._tool_axis_pose(-self._tool_load.com_s_m[2]))
 
     def tool_pose(self) -> Array:
         """``g_wt`` (4x4): pose of the tool-tip frame (sensor axes, origin at the tip apex)."""
-
-        def compute() -> Array:
-            com, R = self._tool_com_frame()
-            return make_pose(R, com + self._com_to_tip * R[:, 2])
-
-        return self._memo("g_wt", compute)
+        return self._memo("g_wt", lambda: self._tool_axis_pose(self._com_to_tip))
 
     def tool_twist(self) -> Array:
         """Twist ``[v; ω]`` (6,) of the tool tip, world frame (m/s, rad/s), from the simulator's
@@ -839,14 +851,22 @@ class ArmWorld:
         """Landmark pixels seen by the TRUE camera: ``(pixels (k, 2), ids (k,))`` of the points
         in front of the camera and inside the image, with Gaussian noise of std
         ``camera.pixel_noise_px``. No occlusion test (the arm does not hide landmarks)."""
-        cam = self._camera_true
-        visible = cam.in_view(self._g_co_true, self._landmarks_o)
-        ids = np.flatnonzero(visible)
-        pixels = cam.project(self._g_co_true, self._landmarks_o[ids])
+        if self._true_features is None:  # camera and surface are fixed: project once
+            cam = self._camera_true
+            visible = cam.in_view(self._g_co_true, self._landmarks_o)
+            ids = np.flatnonzero(visible)
+            pixels = cam.project(self._g_co_true, self._landmarks_o[ids])
+            pixels.setflags(write=False)
+            ids.setflags(write=False)
+            self._true_features = (pixels, ids)
+        pixels, ids = self._true_features
         noise = self._spec.camera.pixel_noise_px
+        # fresh arrays: the caller owns what it is handed
         if noise > 0.0 and ids.size:
             pixels = pixels + rng.normal(0.0, noise, size=pixels.shape)
-        return pixels, ids
+        else:
+            pixels = pixels.copy()
+        return pixels, ids.copy()
 
     def link_capsules(self) -> list[tuple[Array, Array, float]]:
         """Capsules ``(a, b, radius)`` (world, m) enclosing the arm and the tool, base to tip.

@@ -26,6 +26,7 @@ from common.arm_controller import (
     ArmControllerSpecError,
     ArmSensingInfo,
     ContactDetector,
+    ContactWrench,
     contact_wrench_world,
     object_to_world,
     plan_to_world,
@@ -35,6 +36,7 @@ from common.camera import PinholeCamera
 from common.ft_sensor import ToolLoad, tool_weight_wrench, transform_wrench
 from common.geometry import Array, cross, inverse, make_pose, so3_exp
 from common.impedance import ImpedanceGains
+from common.motion_control import MotionControlError
 from common.quaternion import quat_from_matrix
 from common.skeleton import AvoidanceSpec, Capsule
 from common.trajectory import FrameState, PressTaskConfig, press_task_plan
@@ -217,6 +219,22 @@ def test_contact_wrench_is_the_environment_wrench_about_the_tip_in_world_axes() 
     np.testing.assert_allclose(np.concatenate([R_DOWN @ h_t[:3], R_DOWN @ h_t[3:]]), h, atol=1e-12)
 
 
+def test_the_per_tick_contact_wrench_equals_the_validated_function() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        load = ToolLoad(mass_kg=float(rng.uniform(0.0, 2.0)), com_s_m=tuple(rng.normal(size=3)))
+        gravity = rng.normal(size=3)
+        g_ws = make_pose(so3_exp(rng.normal(size=3)), rng.normal(size=3))
+        g_wt = make_pose(g_ws[:3, :3], rng.normal(size=3))
+        ft = 10.0 * rng.normal(size=6)
+        np.testing.assert_allclose(
+            ContactWrench(load, gravity)(ft, g_ws, g_wt),
+            contact_wrench_world(ft, g_ws, g_wt, load, gravity),
+            rtol=1e-12,
+            atol=1e-12,
+        )
+
+
 def test_plan_and_frame_mapping_match_the_object_frame_plan() -> None:
     plan = press_task_plan(PressTaskConfig(q_ot=(0.0, 0.0, 1.0, 0.0)))
     g = make_pose(so3_exp(np.array([0.1, -0.2, 0.3])), np.array([0.5, 0.1, 0.2]))
@@ -253,6 +271,40 @@ def test_frames_are_fused_at_the_camera_rate_on_its_grid() -> None:
     cmds = [fixed.step(k * DT, arm, ref) for k in range(100)]
     assert fixed.ekf is None and not any(c.ekf_updated for c in cmds)
     np.testing.assert_array_equal(cmds[-1].g_wo, G_WO)
+
+
+def test_the_tick_before_a_frame_prepares_its_prediction_without_changing_the_result() -> None:
+    arm = FakeArm(tip=(0.55, 0.0, 0.1999))
+    arm.contact_wrench = np.array([0.0, 0.0, 20.0, 0.0, 0.0, 0.0])  # contact rows fused too
+    prepared = controller(arm, estimator="fused")
+    plain = controller(arm, estimator="fused")
+    plain.estimate.prepare = lambda t_s: False  # type: ignore[method-assign]
+    ref = hold_reference(arm)
+    pending_after: list[int] = []
+    for k in range(120):
+        a, b = prepared.step(k * DT, arm, ref), plain.step(k * DT, arm, ref)
+        assert a.ekf_updated == b.ekf_updated
+        np.testing.assert_allclose(a.g_wo, b.g_wo, rtol=0.0, atol=1e-14)
+        np.testing.assert_allclose(a.tau, b.tau, rtol=1e-12, atol=1e-12)
+        assert prepared.ekf is not None
+        if prepared.ekf._pending is not None:
+            pending_after.append(k)
+    # frames at ticks 0, 39, 77 and 116 (0, 38.5, 76.9, 115.4 ms): prepared the tick before,
+    # except the first (nothing to predict from)
+    assert pending_after == [38, 76, 115]
+
+
+def test_a_non_finite_world_reading_is_reported_by_name() -> None:
+    class BrokenArm(FakeArm):
+        def mass_matrix(self) -> Array:
+            B = np.eye(7)
+            B[2, 2] = np.nan
+            return B
+
+    arm = BrokenArm()
+    ctl = controller(arm, estimator="fixed")
+    with pytest.raises(MotionControlError, match="B"):
+        ctl.step(0.0, arm, hold_reference(arm))
 
 
 @pytest.mark.parametrize("estimator", ["vision", "fused"])

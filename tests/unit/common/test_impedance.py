@@ -27,7 +27,13 @@ from common.impedance import (
     ImpedanceState,
     rotational_spring,
 )
-from common.quaternion import quat_from_matrix, quat_from_rotvec, quat_to_matrix, quat_to_rotvec
+from common.quaternion import (
+    quat_from_matrix,
+    quat_from_rotvec,
+    quat_multiply,
+    quat_to_matrix,
+    quat_to_rotvec,
+)
 from common.trajectory import FrameState, PressTaskConfig, press_task_plan
 
 DT = 1e-3
@@ -297,3 +303,54 @@ def test_bad_step_inputs_are_rejected():
         imp.step(DT, d, np.zeros(6), wrench_extra=np.full(6, np.inf))
     with pytest.raises(ImpedanceError, match="q_dc"):
         ImpedanceState(q_dc=np.array([2.0, 0.0, 0.0, 0.0]))
+
+
+def reference_step(gains, s, dt, planned, h):
+    """The scheme of the module docstring written with numpy arrays (the float-based
+    ImpedanceFilter.step must agree with it)."""
+    M_p, D_p, K_p = (np.array(g) for g in (gains.M_p, gains.D_p, gains.K_p))
+    M_o, D_o, K_o = (np.array(g) for g in (gains.M_o, gains.D_o, gains.K_o))
+    dv = (M_p * s.dv + dt * (h[:3] - K_p * s.dp)) / (M_p + dt * D_p)
+    dp = s.dp + dt * dv
+    da = (h[:3] - D_p * dv - K_p * dp) / M_p
+    R_d = quat_to_matrix(planned.q)
+    mu_d = R_d.T @ h[3:]
+    dw = (M_o * s.dw + dt * (mu_d - rotational_spring(K_o, s.q_dc))) / (M_o + dt * D_o)
+    q_dc = quat_multiply(quat_from_rotvec(dw * dt), s.q_dc)
+    q_dc = q_dc / np.linalg.norm(q_dc)
+    q_dc = -q_dc if q_dc[0] < 0.0 else q_dc
+    dw_rate = (mu_d - D_o * dw - rotational_spring(K_o, q_dc)) / M_o
+    q_c = quat_multiply(planned.q, q_dc)
+    dw_w = R_d @ dw
+    compliant = FrameState(
+        planned.p + dp, q_c / np.linalg.norm(q_c), planned.v + dv, planned.omega + dw_w,
+        planned.a + da, planned.alpha + R_d @ dw_rate + np.cross(planned.omega, dw_w),
+    )  # fmt: skip
+    return ImpedanceState(dp, dv, q_dc, dw), compliant
+
+
+def test_step_equals_the_array_form_of_the_scheme() -> None:
+    rng = np.random.default_rng(5)
+    gains = ImpedanceGains(
+        M_p=(40.0, 30.0, 20.0), D_p=(26.3, 40.0, 10.0), K_p=(10200.0, 0.0, 500.0),
+        M_o=(15.0, 5.0, 2.0), D_o=(17.4, 3.0, 1.0), K_o=(3.0, 0.0, 8.0),
+    )  # fmt: skip
+    imp = ImpedanceFilter(gains)
+    state = imp.state
+    for _ in range(300):
+        planned = FrameState(
+            rng.normal(size=3), quat_from_rotvec(rng.normal(size=3)), rng.normal(size=3),
+            rng.normal(size=3), rng.normal(size=3), rng.normal(size=3),
+        )  # fmt: skip
+        h, extra = 20.0 * rng.normal(size=6), 5.0 * rng.normal(size=6)
+        state, expected = reference_step(gains, state, DT, planned, h + extra)
+        got = imp.step(DT, planned, h, extra)
+        for name in ("p", "q", "v", "omega", "a", "alpha"):
+            np.testing.assert_allclose(
+                getattr(got, name), getattr(expected, name), rtol=1e-10, atol=1e-12
+            )
+        for name in ("dp", "dv", "q_dc", "dw"):
+            np.testing.assert_allclose(
+                getattr(imp.state, name), getattr(state, name), rtol=1e-10, atol=1e-13
+            )
+        state = imp.state  # compare steps, not accumulated round-off

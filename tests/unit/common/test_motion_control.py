@@ -353,3 +353,54 @@ def test_arm_state_validation_names_the_field(field, value):
 def test_config_validation_names_the_field(cls, kwargs, field):
     with pytest.raises(MotionControlError, match=field):
         cls(**kwargs)
+
+
+def reference_task_torque(arm, command, config, qdot_ref=None):
+    """The law as the module docstring writes it, with the explicit damped pseudo-inverse."""
+    rows = np.array(config.axes)
+    J = arm.J[rows]
+    J_pinv = damped_pinv(J, config.singular_threshold, config.max_damping)
+    qdd = J_pinv @ (command.accel[rows] - arm.jdot_qdot[rows])
+    if config.null_damping > 0.0:
+        ref = np.zeros(arm.dof) if qdot_ref is None else qdot_ref
+        qdd = qdd + (np.eye(arm.dof) - J_pinv @ J) @ (config.null_damping * (ref - arm.qdot))
+    return arm.B @ qdd + arm.n + arm.J.T @ command.wrench
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_task_torque_equals_the_damped_pseudo_inverse_law_everywhere(seed):
+    # away from singularities task_torque solves with J Jᵀ instead of an SVD; near them it
+    # takes the SVD: both must give the documented law
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(7, 7))
+    B = A @ A.T + 7 * np.eye(7)
+    well = rng.normal(size=(6, 7))
+    rank_deficient = well.copy()
+    rank_deficient[5] = rank_deficient[4] + 1e-3 * rng.normal(size=7)  # one σ ≈ 1e-3
+    for J in (well, rank_deficient):
+        arm = ArmState(
+            qdot=rng.normal(size=7), B=B, J=J, jdot_qdot=rng.normal(size=6),
+            n=rng.normal(size=7), p_t=np.zeros(3), q_t=np.array([1.0, 0, 0, 0]),
+        )  # fmt: skip
+        cmd = TaskCommand(accel=rng.normal(size=6), wrench=rng.normal(size=6))
+        ref = rng.normal(size=7)
+        for config in (
+            InverseDynamicsConfig(),
+            InverseDynamicsConfig(null_damping=10.0),
+            InverseDynamicsConfig(axes=POSITION_3D, null_damping=3.0),
+        ):
+            for qdot_ref in (None, ref):
+                expected = reference_task_torque(arm, cmd, config, qdot_ref)
+                got = task_torque(arm, cmd, config, qdot_ref)
+                np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9)
+    sv = np.linalg.svd(rank_deficient, compute_uv=False)
+    assert sv.min() < InverseDynamicsConfig().singular_threshold < np.linalg.svd(well)[1].min()
+
+
+def test_unchecked_arm_state_holds_the_arrays_given():
+    good = PlanarArm().state(np.array([0.3, 0.8, 0.6]), np.zeros(3))
+    fields = ("qdot", "B", "J", "jdot_qdot", "n", "p_t", "q_t")
+    fast = ArmState.unchecked(*(getattr(good, name) for name in fields))
+    for name in fields:
+        assert getattr(fast, name) is getattr(good, name)
+    assert fast.dof == 3

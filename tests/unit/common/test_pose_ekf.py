@@ -349,6 +349,43 @@ def test_prediction_follows_the_constant_velocity_model() -> None:
     assert np.allclose(ekf.pose, g, atol=1e-15)
 
 
+def test_prepare_changes_nothing_and_a_matching_predict_takes_its_result() -> None:
+    rng = np.random.default_rng(7)
+    ekf, twin = make_filter(5), make_filter(5)
+    f_true = true_features()
+    for k in range(40):
+        dt = 0.038 + 0.001 * (k % 3)
+        w, P = ekf.state, ekf.covariance
+        ekf.prepare(dt)
+        assert np.array_equal(ekf.state, w) and np.array_equal(ekf.covariance, P)
+        ekf.predict(dt)
+        twin.predict(dt)
+        # the prepared step is the step, to the bit
+        assert np.array_equal(ekf.state, twin.state)
+        assert np.array_equal(ekf.covariance, twin.covariance)
+        px = f_true + rng.normal(scale=0.5, size=f_true.shape)
+        c = contact_sample(rng, 0.01, 5e-4) if k % 2 else None
+        ids = IDS if k % 5 else IDS[::-1]
+        a, b = ekf.update(px[ids], ids, c), twin.update(px[ids], ids, c)
+        assert a == b and np.array_equal(ekf.state, twin.state)
+        assert np.array_equal(ekf.covariance, twin.covariance)
+
+
+def test_a_prepared_prediction_is_dropped_by_another_step_or_an_update() -> None:
+    ekf, twin = make_filter(6), make_filter(6)
+    ekf.prepare(0.038)
+    ekf.predict(0.040)  # another step: computed afresh
+    twin.predict(0.040)
+    assert np.array_equal(ekf.state, twin.state)
+    ekf.prepare(0.038)
+    ekf.update(true_features(), IDS)  # the state moved: the preparation is stale
+    twin.update(true_features(), IDS)
+    ekf.predict(0.038)
+    twin.predict(0.038)
+    assert np.array_equal(ekf.state, twin.state)
+    assert np.array_equal(ekf.covariance, twin.covariance)
+
+
 def test_quaternion_of_the_state_is_normalised_on_construction() -> None:
     x0 = state_from_pose(G_WO)
     x0[3:7] *= 3.0

@@ -1,6 +1,7 @@
 """Unit quaternions: agreement with the SO(3) functions of common.geometry."""
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -8,13 +9,18 @@ from common.geometry import so3_exp, so3_log
 from common.quaternion import (
     quat_conjugate,
     quat_error,
+    quat_error_tuple,
     quat_from_matrix,
     quat_from_rotvec,
+    quat_from_rotvec_tuple,
     quat_integrate,
     quat_multiply,
+    quat_multiply_tuple,
     quat_rate_matrix,
+    quat_rotation_tuple,
     quat_to_matrix,
     quat_to_rotvec,
+    unit_tuple,
 )
 
 rotvecs = st.lists(st.floats(-1.8, 1.8), min_size=3, max_size=3).map(np.array)
@@ -58,3 +64,25 @@ def test_integration_matches_the_rate_matrix_and_the_exponential():
     )
     q1 = quat_integrate(q, omega, 0.5)
     assert np.allclose(quat_to_matrix(q1), quat_to_matrix(q) @ so3_exp(omega * 0.5), atol=1e-12)
+
+
+@given(rotvecs, rotvecs)
+def test_float_tuple_kernels_equal_the_array_functions(a, b):
+    qa, qb = quat_from_rotvec(a), quat_from_rotvec(b)
+    ta, tb = tuple(qa.tolist()), tuple(qb.tolist())
+    np.testing.assert_array_equal(quat_multiply_tuple(ta, tb), quat_multiply(qa, qb))
+    np.testing.assert_array_equal(quat_from_rotvec_tuple(*a.tolist()), qa)
+    np.testing.assert_array_equal(quat_error_tuple(ta, tb), quat_error(qa, qb))
+    # the rotation normalises first, as quat_to_matrix does
+    scaled = tuple(3.0 * v for v in ta)
+    np.testing.assert_allclose(
+        np.reshape(quat_rotation_tuple(scaled), (3, 3)), so3_exp(a), atol=1e-12
+    )
+    np.testing.assert_allclose(unit_tuple(scaled), qa, atol=1e-15)
+
+
+def test_rotation_of_a_zero_quaternion_is_an_error():
+    with pytest.raises(ValueError, match="norm"):
+        quat_rotation_tuple((0.0, 0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="norm"):
+        quat_to_matrix(np.zeros(4))

@@ -382,6 +382,24 @@ def test_landmark_features_are_the_pinhole_projection_through_the_true_camera() 
         np.testing.assert_allclose(z_c, look / np.linalg.norm(look))
 
 
+def test_landmark_features_are_fresh_arrays_every_frame() -> None:
+    # the noise-free projection is computed once (camera and surface are fixed): what the
+    # caller is handed must not alias it
+    spec = ArmWorldSpec(camera=CameraSpec(pixel_noise_px=0.0))
+    with world(spec) as w:
+        first, ids = w.landmark_features(np.random.default_rng(0))
+        expected, expected_ids = first.copy(), ids.copy()
+        first[:] = -1.0
+        ids[:] = 0
+        again, ids_again = w.landmark_features(np.random.default_rng(0))
+        np.testing.assert_array_equal(again, expected)
+        np.testing.assert_array_equal(ids_again, expected_ids)
+        assert again.flags.writeable and ids_again.flags.writeable
+    with world(ArmWorldSpec(camera=CameraSpec(pixel_noise_px=0.5))) as w:
+        a = [w.landmark_features(np.random.default_rng(3))[0] for _ in range(2)]
+        np.testing.assert_array_equal(a[0], a[1])  # the noise is the rng's only
+
+
 @pytest.mark.parametrize(
     ("eye", "target"),
     [((1.25, -0.45, 0.85), (0.55, 0.0, 0.2)), ((0.55, 0.0, 1.2), (0.55, 0.0, 0.2))],
