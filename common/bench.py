@@ -312,21 +312,48 @@ def bench_bare_loop(seconds: float = 5.0, rate_hz: float = 500.0) -> dict[str, A
 
 
 def bench_camera_node(seconds: float = 10.0) -> dict[str, Any]:
-    """Rendered-camera cost per frame, and the loop timing of ``teleop run`` with rendered
-    cameras (160x120, 30 Hz) against the same run with the analytic camera."""
+    """Rendered-camera cost per frame, the camera worker's round trip, and the loop timing of
+    ``teleop run`` with rendered cameras (160x120, 30 Hz) in camera workers, rendered inside
+    the control tick, and with the analytic camera, one after the other in this run.
+
+    ``overrun_frac`` sums up the three runs (worst node of each); ``worker_overrun_ratio``
+    divides the worker's by the analytic run's (the acceptance figure: within about 1.5).
+    """
+    from common.sim.camera_worker import bench_worker
     from common.sim.rendered_camera import bench_camera
 
     rendered = ["--set", "camera.mode=rendered", "--set", "camera.width=160"]
     rendered += ["--set", "camera.height=120"]
+    runs = {
+        "teleop_run_rendered_worker": bench_loop(
+            seconds, [*rendered, "--set", "camera.worker=true"]
+        ),
+        "teleop_run_rendered_in_loop": bench_loop(
+            seconds, [*rendered, "--set", "camera.worker=false"]
+        ),
+        "teleop_run_analytic": bench_loop(seconds, ["--set", "camera.mode=analytic"]),
+    }
+    overruns = {
+        "worker": runs["teleop_run_rendered_worker"]["overrun_frac"],
+        "in_loop": runs["teleop_run_rendered_in_loop"]["overrun_frac"],
+        "analytic": runs["teleop_run_analytic"]["overrun_frac"],
+    }
     return {
         **bench_camera(),
-        "teleop_run_rendered": bench_loop(seconds, rendered),
-        "teleop_run_analytic": bench_loop(seconds, ["--set", "camera.mode=analytic"]),
+        "worker": bench_worker(),
+        **runs,
+        "overrun_frac": overruns,
+        "worker_overrun_ratio": overruns["worker"] / overruns["analytic"]
+        if overruns["analytic"] > 0
+        else None,
     }
 
 
-def bench_loop(seconds: float = 20.0, extra_args: list[str] | None = None) -> dict[str, Any]:
-    """Loop timing of a full ``teleop run`` (master, slave and link processes), default scenario."""
+def bench_loop(
+    seconds: float = 20.0, extra_args: list[str] | None = None, baseline_hz: float = 500.0
+) -> dict[str, Any]:
+    """Loop timing of a full ``teleop run`` (master, slave and link processes; the default
+    scenario unless ``extra_args`` names one), with a bare loop at ``baseline_hz`` after it."""
     import json
     import subprocess
     import sys
@@ -351,7 +378,7 @@ def bench_loop(seconds: float = 20.0, extra_args: list[str] | None = None) -> di
     loop = summary.get("loop", {})
     rates = [v.get("rate_hz", float("nan")) for v in loop.values()]
     overruns = [v.get("overrun_frac", float("nan")) for v in loop.values()]
-    baseline = bench_bare_loop()
+    baseline = bench_bare_loop(rate_hz=baseline_hz)
     worst = float(np.nanmax(overruns)) if overruns else float("nan")
     return {
         "seconds": seconds,
@@ -366,15 +393,36 @@ def bench_loop(seconds: float = 20.0, extra_args: list[str] | None = None) -> di
     }
 
 
+def bench_arm(seconds: float = 15.0) -> dict[str, Any]:
+    """The arm slave's cost: its tick in a tight loop (controller + world, EKF update), and
+    the loop timing of a real-time ``teleop run arm-contact`` (master, 1 kHz arm slave and
+    link processes) with a bare 1 kHz loop measured right after it as the baseline."""
+    from common.arm_task import bench_arm_tick
+
+    run = bench_loop(seconds, ["arm-contact"], baseline_hz=1000.0)
+    slave = run["per_node"].get("slave", {})
+    bare = run["baseline_bare_loop"]["overrun_frac"]
+    return {
+        "tick": bench_arm_tick(),
+        "teleop_run_arm_contact": run,
+        "slave_rate_hz": slave.get("rate_hz"),
+        "slave_overrun_frac": slave.get("overrun_frac"),
+        "slave_overrun_ratio_to_bare_loop": slave["overrun_frac"] / bare
+        if slave and bare > 0
+        else None,
+    }
+
+
 def run_benchmarks(
     sim: bool = False,
     transport: bool = False,
     sweep: bool = False,
     camera: bool = False,
+    arm: bool = False,
     seconds: float = 20.0,
 ) -> dict[str, Any]:
     """Run the selected benchmarks (all when none is selected)."""
-    everything = not (sim or transport or sweep or camera)
+    everything = not (sim or transport or sweep or camera or arm)
     report: dict[str, Any] = {}
     if sim or everything:
         report["sim"] = bench_sim(seconds)
@@ -384,6 +432,8 @@ def run_benchmarks(
         report["loop"] = bench_loop(seconds)
     if camera or everything:
         report["camera"] = bench_camera_node()
+    if arm or everything:
+        report["arm"] = bench_arm(min(seconds, 15.0))
     if sweep or everything:
         from common.sweep import bench_sweep
 

@@ -194,6 +194,11 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="render/detect time per frame; teleop run loop timing with rendered vs analytic",
     )
+    bench.add_argument(
+        "--arm",
+        action="store_true",
+        help="the arm slave's tick and EKF cost; teleop run arm-contact loop timing at 1 kHz",
+    )
     bench.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
     return parser
 
@@ -393,6 +398,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         transport=args.transport,
         sweep=args.sweep,
         camera=args.camera,
+        arm=args.arm,
         seconds=args.seconds,
     )
     print(json.dumps(report, indent=2))

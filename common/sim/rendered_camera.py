@@ -47,7 +47,10 @@ the markers is about a third of it); 3.3 and 5.7 ms at 320x240. Detection with t
 render thread would not help. At 500 Hz (2 ms a period) a 320x240 frame overruns its
 period every time (at 30 Hz that is 6 % of the periods), while a 160x120 frame (render +
 detect + the rest of the tick ≈ 1.5 ms at 2.5 m) fits, up to ≈ 2.1 ms closer than 2 m
-where it overruns too: hence the 160x120 default. The edge
+where it overruns too: hence the 160x120 default. Inside the ticks of ``teleop run`` even
+160x120 costs 12-23 % loop overruns (analytic: 3-7 %), so nodes render in a camera process
+of their own (:mod:`common.sim.camera_worker`, one frame of latency; 4.5-12 %) unless
+``[camera] worker`` is false; this class is what that process runs. The edge
 fit keeps it accurate: median corner error 0.05 px; single-frame pose error median 2-3 mm
 and 0.1° at 1.5-3 m (up to 2 cm in depth at 3 m), less once the observer averages frames.
 """
@@ -390,6 +393,7 @@ class RenderedFeatureSource:
         self.detector = MarkerDetector(layout, spec.corner_refinement)
         client = world.client
         g_wo = world.object_pose_world()
+        self._g_wo = g_wo
         self.marker_body_ids = _add_markers(
             client, g_wo, layout, spec.texture_module_px, spec.texture_blur_modules
         )
@@ -416,10 +420,13 @@ class RenderedFeatureSource:
         self._render_ms: collections.deque[float] = collections.deque(maxlen=_TIMING_WINDOW)
         self._detect_ms: collections.deque[float] = collections.deque(maxlen=_TIMING_WINDOW)
 
-    def render(self) -> NDArray[np.uint8]:
-        """Grey image (H, W) from the world's current camera pose, with the image noise."""
+    def render(self, g_wc: Array | None = None) -> NDArray[np.uint8]:
+        """Grey image (H, W) from camera pose ``g_wc`` (default: the world's current camera
+        pose), with the image noise."""
         started = time.perf_counter()
-        _, _, rgba, _, _ = self._render(viewMatrix=view_matrix(self.world.camera_pose_world()))
+        if g_wc is None:
+            g_wc = self.world.camera_pose_world()
+        _, _, rgba, _, _ = self._render(viewMatrix=view_matrix(g_wc))
         image = np.asarray(rgba, dtype=np.uint8).reshape(self.spec.height, self.spec.width, 4)
         gray = cv2.cvtColor(image, cv2.COLOR_RGBA2GRAY)
         self.last_render_ms = (time.perf_counter() - started) * 1e3
@@ -430,12 +437,14 @@ class RenderedFeatureSource:
         return np.asarray(gray, dtype=np.uint8)
 
     def capture(self, g_co_true: Array, t_s: float) -> FeatureFrame:
-        """Render, detect, distort and add noise; the frame holds the detected corners only.
+        """Render at ``g_co_true``, detect, distort and add noise; the frame holds the
+        detected corners only.
 
-        ``g_co_true`` is accepted for the feature-source interface; the image comes from the
-        world's own camera pose, which is that same pose.
+        The camera is put at ``g_wc = g_wo g_co_true⁻¹`` (the target is static), so a scene
+        without a moving robot (the camera worker's) renders any pose; in a node's own world
+        ``g_co_true`` is the world's relative pose, where its robot sits behind the lens.
         """
-        gray = self.render()
+        gray = self.render(self._g_wo @ inverse(np.asarray(g_co_true, dtype=float)))
         ids, pixels = self.detector.detect(gray)
         self.last_detect_ms = self.detector.last_detect_ms
         self._detect_ms.append(self.last_detect_ms)

@@ -258,6 +258,18 @@ def test_an_occluder_hides_the_markers_behind_it() -> None:
         np.testing.assert_array_equal(frame.ids, np.arange(8, 16))  # markers 2, 3 (y_o > 0)
 
 
+def test_capture_renders_at_the_pose_it_is_given() -> None:
+    # the camera worker's scene has no robot to move: capture(g) must render g itself. The
+    # world's robot sits 0.6 m above the requested camera, behind its lens, out of view.
+    g = g_co((0.1, -0.05, 1.9), 0.4)
+    with world_at((0.0, 0.0, 2.5)) as elsewhere, world_at((0.1, -0.05, 1.9), 0.4) as there:
+        moved = source(elsewhere).capture(g, 0.0)
+        here = source(there).capture(g, 0.0)
+    assert moved.count == 16
+    np.testing.assert_array_equal(moved.ids, here.ids)
+    np.testing.assert_array_equal(moved.pixels, here.pixels)
+
+
 def test_worlds_in_one_process_keep_their_own_markers() -> None:
     other_layout = MarkerLayout(ids=(10, 11, 12, 13))
     with world_at((0.0, 0.0, 2.0)) as first, world_at((0.0, 0.0, 2.0)) as second:
