@@ -80,7 +80,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.camera import PinholeCamera
-from common.checks import is_finite_real
+from common.checks import in_range, is_finite_real, range_text
 from common.ft_sensor import STANDARD_GRAVITY_W, ToolLoad, compensate_tool_weight
 from common.geometry import Array, cross
 from common.hybrid_control import HybridForceMotionController, HybridGains, surface_rotation
@@ -124,14 +124,10 @@ class ArmControllerError(ValueError):
 
 
 def _check_number(name: str, value: object, lo: float, hi: float, lo_open: bool = False) -> None:
-    ok = (
-        is_finite_real(value)
-        and (float(value) > lo if lo_open else float(value) >= lo)  # type: ignore[arg-type]
-        and float(value) <= hi  # type: ignore[arg-type]
-    )
-    if not ok:
-        bracket = "(" if lo_open else "["
-        raise ArmControllerSpecError(f"{name}={value!r}: must be a number in {bracket}{lo}, {hi}]")
+    if not (is_finite_real(value) and in_range(float(value), lo, hi, lo_open)):
+        raise ArmControllerSpecError(
+            f"{name}={value!r}: must be a number in {range_text(lo, hi, lo_open)}"
+        )
 
 
 def _check_type(name: str, value: object, kind: type) -> None:

@@ -58,6 +58,7 @@ from numpy.typing import NDArray
 from scipy.linalg import lapack
 
 from common.camera import PinholeCamera
+from common.checks import in_range, range_text
 from common.geometry import Array, inverse, make_pose
 from common.quaternion import (
     Quat,
@@ -88,11 +89,9 @@ class PoseEkfError(ValueError):
 
 
 def _check_range(name: str, value: float, lo: float, hi: float, lo_open: bool) -> None:
-    ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
-    if not ok:
-        bracket = "(" if lo_open else "["
+    if not in_range(value, lo, hi, lo_open):
         raise PoseEkfSpecError(
-            f"{name}={value!r} is outside the allowed range {bracket}{lo}, {hi}]"
+            f"{name}={value!r} is outside the allowed range {range_text(lo, hi, lo_open)}"
         )
 
 

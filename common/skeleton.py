@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from common.checks import in_range, is_finite_real, range_text
+
 Array = NDArray[np.float64]
 
 # A segment whose squared length (m^2) is at most this is a point. Zero: any positive length
@@ -301,16 +303,8 @@ def closest_proximities(robot: Sequence[Capsule], human: Sequence[Capsule]) -> l
 def _check_range(
     name: str, value: float, lo: float, hi: float, unit: str, lo_open: bool = False
 ) -> None:
-    ok = (
-        not isinstance(value, bool)
-        and isinstance(value, int | float)
-        and math.isfinite(value)
-        and (value > lo if lo_open else value >= lo)
-        and value <= hi
-    )
-    if not ok:
-        bracket = "(" if lo_open else "["
-        raise SkeletonError(f"{name}: {value!r} is outside {bracket}{lo}, {hi}] {unit}")
+    if not (is_finite_real(value) and in_range(value, lo, hi, lo_open)):
+        raise SkeletonError(f"{name}: {value!r} is outside {range_text(lo, hi, lo_open)} {unit}")
 
 
 @dataclass(frozen=True)

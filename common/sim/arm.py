@@ -58,6 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.camera import PinholeCamera
+from common.checks import in_range, is_finite_real
 from common.ft_sensor import FtNoise, ToolLoad
 from common.geometry import Array, cross, inverse, make_pose, rotz, so3_exp
 from common.sim.arm_assets import (
@@ -106,12 +107,7 @@ class ArmSpecError(ValueError):
 def _number(name: str, value: object, lo: float, hi: float) -> float:
     if isinstance(value, np.generic):
         value = value.item()
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, int | float)
-        or not math.isfinite(value)
-        or not lo <= value <= hi
-    ):
+    if not (is_finite_real(value) and in_range(value, lo, hi)):
         raise ArmSpecError(f"{name}={value!r}: must be a finite number in [{lo}, {hi}]")
     return float(value)
 

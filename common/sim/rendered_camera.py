@@ -72,7 +72,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.camera import FeatureFrame, PinholeCamera
-from common.checks import is_finite_real
+from common.checks import in_range, is_finite_real
 from common.geometry import Array, inverse, make_pose, rotz
 from common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
 from common.sim.quiet import silenced_c_output
@@ -122,7 +122,7 @@ class RenderedCameraSpecError(ValueError):
 
 
 def _check_range(name: str, value: object, low: float, high: float) -> None:
-    if not is_finite_real(value) or not low <= float(value) <= high:  # type: ignore[arg-type]
+    if not (is_finite_real(value) and in_range(float(value), low, high)):
         raise RenderedCameraSpecError(f"{name}={value!r}: must be in [{low}, {high}]")
 
 
