@@ -37,8 +37,9 @@ from netem.tcp_proxy import send_control
 PYBULLET_BANNER_PREFIXES = ("pybullet build time", "argv[0]=")
 
 
-def child_pids(pid: int) -> list[int]:
-    """Direct children of ``pid``, from ``/proc/<n>/stat`` (no psutil here)."""
+def child_pids(pid: int, live_only: bool = False) -> list[int]:
+    """Direct children of ``pid``, from ``/proc/<n>/stat`` (no psutil here); ``live_only``
+    leaves zombies out."""
     found = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -49,7 +50,7 @@ def child_pids(pid: int) -> list[int]:
             continue
         # fields after "(comm)": state, ppid, ...; comm itself may hold spaces or parentheses
         fields = stat[stat.rindex(")") + 2 :].split()
-        if int(fields[1]) == pid:
+        if int(fields[1]) == pid and not (live_only and fields[0] == "Z"):
             found.append(int(entry.name))
     return sorted(found)
 
@@ -81,6 +82,23 @@ def is_running(pid: int) -> bool:
     except OSError:
         return False
     return stat[stat.rindex(")") + 2] != "Z"
+
+
+class ProcessTable:
+    """The /proc helpers above for test modules (conftest itself is not importable)."""
+
+    @staticmethod
+    def live_children(pid: int) -> list[int]:
+        return child_pids(pid, live_only=True)
+
+    @staticmethod
+    def is_running(pid: int) -> bool:
+        return is_running(pid)
+
+
+@pytest.fixture
+def proc_table() -> ProcessTable:
+    return ProcessTable()
 
 
 def cli_lines(text: str) -> list[str]:

@@ -19,10 +19,14 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 
 from common.sweep import add_sweep_arguments, build_plan, run_sweep_command
+
+if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
+    from conftest import ProcessTable
 
 SCENARIO = "paper-contact"
 GRID = ("control.attitude=bilateral,coordination", "link.m2s_delay_s=0:0.4:0.2")
@@ -69,30 +73,6 @@ def complete_rows(out: Path) -> list[dict[str, str]]:
     return list(reader)
 
 
-def children(pid: int) -> list[int]:
-    """Live direct children of ``pid`` (from /proc; zombies count as gone)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2 :].split()
-        if int(fields[1]) == pid and fields[0] != "Z":
-            found.append(int(entry.name))
-    return found
-
-
-def alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat[stat.rindex(")") + 2] != "Z"
-
-
 @pytest.fixture
 def start_sweep(tmp_path: Path) -> Iterator[Callable[[Path, int], subprocess.Popen[bytes]]]:
     """Starts the sweep script in a session of its own; kills what is left on teardown."""
@@ -131,20 +111,26 @@ def resume_in_process(out: Path, workers: int) -> int:
 @pytest.mark.integration
 @pytest.mark.timeout(180)
 def test_killed_sweep_resumes_with_only_the_missing_points(
-    tmp_path: Path, start_sweep: Callable[[Path, int], subprocess.Popen[bytes]]
+    tmp_path: Path,
+    start_sweep: Callable[[Path, int], subprocess.Popen[bytes]],
+    proc_table: ProcessTable,
 ) -> None:
     out = tmp_path / "sweep"
     # one worker: points finish one at a time, so the kill lands mid-sweep
     proc = start_sweep(out, 1)
     wait_until(lambda: len(complete_rows(out)) >= 2, START_TIMEOUT_S, "2 rows in sweep.csv")
-    workers = children(proc.pid)
+    workers = proc_table.live_children(proc.pid)
     assert workers, "the sweep runs its points in child processes"
     proc.send_signal(signal.SIGKILL)  # the sweep process alone, not its workers
     proc.wait()
     done_before = complete_rows(out)
     assert 2 <= len(done_before) < N_POINTS, "the kill came after the sweep had finished"
     # orphaned workers notice their parent is gone and quit instead of idling for ever
-    wait_until(lambda: not any(alive(p) for p in workers), EXIT_TIMEOUT_S, "workers to exit")
+    wait_until(
+        lambda: not any(proc_table.is_running(p) for p in workers),
+        EXIT_TIMEOUT_S,
+        "workers to exit",
+    )
 
     assert resume_in_process(out, workers=2) == 0
 
@@ -170,12 +156,14 @@ def test_killed_sweep_resumes_with_only_the_missing_points(
 @pytest.mark.integration
 @pytest.mark.timeout(120)
 def test_ctrl_c_stops_the_sweep_and_its_workers_quietly(
-    tmp_path: Path, start_sweep: Callable[[Path, int], subprocess.Popen[bytes]]
+    tmp_path: Path,
+    start_sweep: Callable[[Path, int], subprocess.Popen[bytes]],
+    proc_table: ProcessTable,
 ) -> None:
     out = tmp_path / "sweep"
     proc = start_sweep(out, 2)
     wait_until(lambda: len(complete_rows(out)) >= 1, START_TIMEOUT_S, "a row in sweep.csv")
-    workers = children(proc.pid)
+    workers = proc_table.live_children(proc.pid)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal does on Ctrl-C
     status = proc.wait(timeout=EXIT_TIMEOUT_S)
     rows = complete_rows(out)
@@ -183,7 +171,11 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_quietly(
         pytest.skip("the sweep finished before Ctrl-C arrived")
     stderr = (tmp_path / "sweep0.err").read_text()
     assert status == EXIT_INTERRUPTED, stderr
-    wait_until(lambda: not any(alive(p) for p in workers), EXIT_TIMEOUT_S, "workers to exit")
+    wait_until(
+        lambda: not any(proc_table.is_running(p) for p in workers),
+        EXIT_TIMEOUT_S,
+        "workers to exit",
+    )
     data = json.loads((out / "sweep.json").read_text())
     assert data["status"] == "interrupted", data
     assert data["computed"] == len(rows) and len(data["rows"]) == len(rows)
