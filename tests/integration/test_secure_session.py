@@ -111,7 +111,8 @@ class SecureNet:
         self.router.close()
 
 
-def start_secure_net(tmp_path: Path, kind: str) -> SecureNet:
+def local_setup(tmp_path: Path, kind: str) -> tuple[str, SecureSetupConfig]:
+    """A router endpoint on a free loopback port and the setup of ``kind`` (usrpwd or mtls)."""
     proto = "tls" if kind == "mtls" else "tcp"
     endpoint = f"{proto}/127.0.0.1:{free_tcp_port()}"
     setup = SecureSetupConfig(
@@ -122,6 +123,11 @@ def start_secure_net(tmp_path: Path, kind: str) -> SecureNet:
         mtls=kind == "mtls",
         hosts=("127.0.0.1",),
     )
+    return endpoint, setup
+
+
+def start_secure_net(tmp_path: Path, kind: str) -> SecureNet:
+    endpoint, setup = local_setup(tmp_path, kind)
     files = write_secure_setup(setup)
     net = NetConfig(mode="router", listen=(endpoint,), config_file=str(files.router_config))
     return SecureNet(kind, files, endpoint, open_session(net))
@@ -314,16 +320,7 @@ def test_teleop_commands_run_a_session_through_the_secured_router(
     """The printed commands (router, master, slave, link) complete a short run under the ACL."""
     from common.security import setup_commands
 
-    proto = "tls" if kind == "mtls" else "tcp"
-    endpoint = f"{proto}/127.0.0.1:{free_tcp_port()}"
-    setup = SecureSetupConfig(
-        sid=SID,
-        out_dir=tmp_path / "sec",
-        router_listen=(endpoint,),
-        tls=kind == "mtls",
-        mtls=kind == "mtls",
-        hosts=("127.0.0.1",),
-    )
+    _, setup = local_setup(tmp_path, kind)
     files = write_secure_setup(setup)
     commands = [
         line.split()[1:] for line in setup_commands(setup, files) if line.startswith("teleop ")
