@@ -37,6 +37,10 @@ def test_arm_avoidance_runs_distributed_with_the_human_tracker_process(
     assert summary["duration_s"] == pytest.approx(DURATION_S, abs=0.1)
     for role in ("master", "slave", "link", "human"):
         assert summary["processes"][role]["exit_code"] == 0, summary["processes"]
+    # what `teleop engage --run` reads to join the session: one endpoint per process
+    session = json.loads((run_dir / "session.json").read_text())
+    assert session["sid"] == json.loads((run_dir / "telemetry" / "slave.json").read_text())["sid"]
+    assert set(session["endpoints"]) == {"master", "slave", "link", "human"}
     slave = json.loads((run_dir / "telemetry" / "slave.json").read_text())
     human = json.loads((run_dir / "telemetry" / "human.json").read_text())
     # the slave waited for the tracker, so it saw the forearm from its first ticks on (30 Hz)

@@ -115,3 +115,11 @@ def test_import_does_not_load_matplotlib_or_pyplot() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_plot_link_delay_takes_a_constant_delay(tmp_path: Path) -> None:
+    # simulated time: every sample is exactly the configured delay (numpy's "auto" bins fail)
+    out = plot_link_delay(
+        {"m2s": np.full(500, 540.0), "s2m": np.full(500, 880.0)}, tmp_path / "c.png"
+    )
+    assert_real_png(out, min_bytes=5_000)

@@ -1,0 +1,28 @@
+"""The arm slave node outside any runtime (PyBullet DIRECT, a few ticks)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.config import load_scenario
+from slave.arm_node import build_arm_slave
+
+
+def test_the_first_frames_do_not_move_the_estimate_off_the_prior() -> None:
+    # Before its first physics step PyBullet reports no F/T wrench, which the tool-weight
+    # compensation reads as a 2.9 N "contact"; the node steps once first, so the first EKF
+    # update sees vision only (it moved the estimate by ~7 cm without that step).
+    clock = [0.0]
+    node = build_arm_slave(load_scenario("arm-contact"), "s1", lambda: clock[0])
+    try:
+        prior = node.world.surface_pose()[:3, 3].copy()
+        assert node.t_s == 0.0
+        for k in range(60):  # two camera frames at 26 Hz
+            clock[0] = k * 1e-3
+            node.tick()
+        cmd = node.last_command
+        assert cmd is not None
+        assert np.linalg.norm(cmd.g_wo[:3, 3] - prior) < 0.01
+        assert node.counters.frames == 2 and node.counters.ticks == 60
+    finally:
+        node.close()
