@@ -222,9 +222,7 @@ def run_arm_task(
         g0 = g_true if g_wo_initial is None else np.asarray(g_wo_initial, dtype=float)
         info = ArmSensingInfo.from_sensing(world)
         ctl = ArmController(controller_spec, info, g0, np.random.default_rng(rng.integers(2**63)))
-        # one physics step under the gravity torques: the F/T sensor has no sample before it
-        world.set_joint_torques(world.gravity_torques())
-        world.step()
+        world.settle()  # the F/T sensor has no sample before the first step
         dt = world.dt_s
         n = round(length / dt)
         rec = _Recorder(n)
@@ -348,9 +346,7 @@ def bench_arm_tick(
     rng = np.random.default_rng(seed)
     timer = time.perf_counter_ns
     with ArmWorld(world_spec, np.random.default_rng(rng.integers(2**63))) as world:
-        # as the node: one settling step before the F/T sensor is read
-        world.set_joint_torques(world.gravity_torques())
-        world.step()
+        world.settle()  # as the node: before the F/T sensor is read
         g_wo = world.surface_pose()
         info = ArmSensingInfo.from_sensing(world)
         ctl = ArmController(controller_spec, info, g_wo, np.random.default_rng(rng.integers(2**63)))

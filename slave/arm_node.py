@@ -123,7 +123,7 @@ class ArmWorldLike(ArmSensing, Protocol):
 
     def surface_pose(self) -> Array: ...
 
-    def gravity_torques(self) -> Array: ...
+    def settle(self) -> None: ...
 
     def set_joint_torques(self, tau: Array) -> None: ...
 
@@ -163,11 +163,9 @@ class ArmSlaveNode(EndpointNode):
         self._q0 = -np.array(scenario.initial.master_p_co, dtype=float)
         self._zeta = np.array(scenario.initial.slave_zeta_co, dtype=float)
         w = self.world
-        # One physics step holding the arm against gravity before anything reads the F/T
-        # sensor: before its first step PyBullet reports no sensor wrench, which after the
-        # tool-weight compensation reads as a 2.9 N contact (and moved the EKF by cm).
-        w.set_joint_torques(w.gravity_torques())
-        w.step(1)
+        # Before its first step the F/T sensor has no sample, which after the tool-weight
+        # compensation reads as a 2.9 N contact (it moved the EKF by cm): settle first.
+        w.settle()
         self._t0_s = w.time_s  # node time starts after that settling step
         g_wo0 = w.surface_pose()  # the setup's nominal surface pose: the EKF's prior
         rng = np.random.default_rng([run.seed, 3])

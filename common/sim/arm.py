@@ -701,6 +701,16 @@ class ArmWorld:
             _joint_vector("tau", tau)  # raises, naming the problem
         self._tau = values
 
+    def settle(self) -> None:
+        """One physics step holding the arm against gravity (``τ = n(q, 0)``).
+
+        The F/T sensor has no sample before the first step (:meth:`ft_exact` is zero, which
+        after the tool-weight compensation reads as a contact of the tool's weight); a
+        controller should read the sensor only after this.
+        """
+        self.set_joint_torques(self.gravity_torques())
+        self.step()
+
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps (each ``dt_s``) with the held torques."""
         if n < 0:

@@ -247,8 +247,9 @@ def test_weight_compensated_reading_is_zero_at_any_static_orientation() -> None:
         assert np.array_equal(w.ft_exact(), np.zeros(6))  # nothing measured before a step
         for _ in range(6):
             w.reset_joints(random_joints(rng))
-            w.set_joint_torques(w.gravity_torques())
-            w.step()
+            t0 = w.time_s
+            w.settle()  # one step against gravity
+            assert w.time_s == pytest.approx(t0 + w.dt_s)
             R_ws = w.sensor_pose()[:3, :3]
             raw = w.ft_exact()
             assert np.linalg.norm(raw[:3]) == pytest.approx(0.45 * 9.81, rel=1e-6)
