@@ -159,16 +159,15 @@ def run_node_process(
             )
             token = declare_alive(session, sid, role, incarnation)
             stack.callback(token.undeclare)
-            watch = io.watch
             needed = {peer_role, "link"} if opts.via_link else {peer_role}
             if role == "slave" and scenario.human.source != "none":
                 needed.add("human")  # the arm must know where the human is before it moves
             writer.event("waiting", wall=time.time(), needed=sorted(needed))
-            if not _wait_for_roles(watch, needed, opts.peer_wait_s, stop):
+            if not _wait_for_roles(io.watch, needed, opts.peer_wait_s, stop):
                 if stop.is_set():
                     report["exit"] = f"stopped by {stop.signal_name or 'request'} before engaging"
                     return EXIT_OK
-                missing = sorted(needed - watch.alive())
+                missing = sorted(needed - io.watch.alive())
                 report["exit"] = (
                     f"no peer: {', '.join(missing)} not alive after {opts.peer_wait_s} s"
                 )
