@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from common.config import Scenario
-from common.node import TelemetrySink, TeleopNode, build_node
-from master.operator_input import OperatorInput
+from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.node.teleop_node import TelemetrySink, TeleopNode, build_node
+from zenoh_teleop.master.operator_input import OperatorInput
 
 
 def build_master(

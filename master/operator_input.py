@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from common.config import OperatorConfig
-from common.geometry import Array
-from common.models import OperatorModel, Wrench
+from zenoh_teleop.common.bilateral.models import OperatorModel, Wrench
+from zenoh_teleop.common.config import OperatorConfig
+from zenoh_teleop.common.math.geometry import Array
 
 
 class OperatorInput:

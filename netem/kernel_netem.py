@@ -11,7 +11,7 @@ deletes its end of the veth, and the other end with it).
 ``delay D [J [C%]] [distribution normal|pareto|paretonormal]`` (``uniform`` is netem's default
 with jitter, so no keyword), ``loss random P%`` or ``loss gemodel p r 1-h 1-k``, ``duplicate P%``,
 ``reorder P% gap G``, ``rate Rbit`` and ``limit N`` (queue_limit; netem counts every packet it
-holds, see netem.policy). Times are written in microseconds, the resolution tc keeps.
+holds, see zenoh_teleop.netem.policy). Times are written in microseconds, the resolution tc keeps.
 ``preserve_order`` with jitter adds a ``pfifo`` child (:func:`tc_netem_commands`), the remedy
 ``tc-netem(8)`` gives for jitter reordering. tc refuses a ``distribution`` without both delay and
 jitter, and ``reorder`` without delay; :class:`KernelSpecError` says so before tc does.
@@ -36,7 +36,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from netem.policy import LinkDirectionSpec
+from zenoh_teleop.netem.policy import LinkDirectionSpec
 
 Runner = Callable[[Sequence[str]], "subprocess.CompletedProcess[str]"]
 

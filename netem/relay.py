@@ -24,10 +24,9 @@ from typing import Any, Protocol
 
 import numpy as np
 import zenoh
-
-from common.net import declare_alive, net_state_key, state_key
-from netem.delay_line import DelayLine
-from netem.policy import LinkDirectionSpec, LinkPolicy
+from zenoh_teleop.common.transport.net import declare_alive, net_state_key, state_key
+from zenoh_teleop.netem.delay_line import DelayLine
+from zenoh_teleop.netem.policy import LinkDirectionSpec, LinkPolicy
 
 
 class _Waitable(Protocol):

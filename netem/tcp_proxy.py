@@ -86,8 +86,13 @@ from dataclasses import dataclass
 from types import FrameType
 from typing import Any
 
-from netem.delay_line import DelayLine
-from netem.policy import JITTER_DISTRIBUTIONS, LinkDirectionSpec, LinkPolicy, LinkSpecError
+from zenoh_teleop.netem.delay_line import DelayLine
+from zenoh_teleop.netem.policy import (
+    JITTER_DISTRIBUTIONS,
+    LinkDirectionSpec,
+    LinkPolicy,
+    LinkSpecError,
+)
 
 _log = logging.getLogger(__name__)
 
@@ -911,13 +916,13 @@ def _direction_spec(args: argparse.Namespace, prefix: str) -> LinkDirectionSpec:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m netem.tcp_proxy --route L=T [...]``: run until SIGINT or SIGTERM.
+    """``python -m zenoh_teleop.netem.tcp_proxy --route L=T [...]``: run until SIGINT or SIGTERM.
 
     Prints one ``listening <route> on <host>:<port>`` line per route and, with
     ``--control-port``, ``control 127.0.0.1:<port>``, then ``ready``; all to stdout, flushed.
     """
     parser = argparse.ArgumentParser(
-        prog="python -m netem.tcp_proxy", description="TCP link-emulation proxy"
+        prog="python -m zenoh_teleop.netem.tcp_proxy", description="TCP link-emulation proxy"
     )
     parser.add_argument("--route", action="append", required=True, help="LISTEN=TARGET, repeatable")
     for prefix, what in (("forward", "client -> target"), ("backward", "target -> client")):

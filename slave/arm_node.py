@@ -1,9 +1,9 @@
 """The slave as paper B's arm: teleoperated interaction control with force reflection.
 
 The arm (``common.sim.arm``) touches a compliant surface whose pose it estimates with the EKF
-(``common.pose_ekf``: vision, and in contact the force sensor's normal and the tip position);
+(``common.arm.pose_ekf``: vision, and in contact the force sensor's normal and the tip position);
 a tracked human may stand next to it (``[human]``, skeleton avoidance). Per control period
-(``[arm] control_hz``, 1 kHz) :class:`common.arm_controller.ArmController` turns a reference
+(``[arm] control_hz``, 1 kHz) :class:`common.arm.controller.ArmController` turns a reference
 and an extra wrench into joint torques. Teleoperation enters through that extra wrench:
 
 * The impedance's spring is off (``[arm] K_p = 0``): its compliant frame c is an admittance
@@ -11,7 +11,7 @@ and an extra wrench into joint torques. Teleoperation enters through that extra 
   bilateral coupling force, and the arm's inner loop tracks c. So the compliant frame is the
   "slave robot" the coupling laws see, with mass ``M_p`` and local damping ``D_p``; at rest
   ``f_coupling = -h``, and the delay-robust coupling reflects ``h`` to the operator.
-* Channel coordinates (those of ``common.control``, ``q = -p_co``) of the compliant frame:
+* Channel coordinates (those of ``common.bilateral.control``, ``q = -p_co``) of the compliant frame:
   ``q = q_0 + s R_map (p_c^o - p_home^o)``, with ``p_c^o`` the compliant frame's position in
   the *estimated* object frame, ``p_home^o = [arm] tool_home_o``, ``s = [arm] motion_scale``,
   ``R_map`` the half turn about x (so the master's "towards its target", +q_z, presses the tool
@@ -35,8 +35,7 @@ from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-
-from common.arm_controller import (
+from zenoh_teleop.common.arm.controller import (
     ArmCommand,
     ArmController,
     ArmControllerSpec,
@@ -44,29 +43,34 @@ from common.arm_controller import (
     ArmSensingInfo,
     rotation_quaternion,
 )
-from common.config import ConfigError, Scenario
-from common.control import RobotState
-from common.endpoint import CouplingEndpoint
-from common.ft_sensor import FtNoise
-from common.geometry import Array, rotx
-from common.human_stream import HumanInput
-from common.impedance import ImpedanceGains
-from common.models import Wrench
-from common.node import CameraSnapshot, EndpointNode, NodeCounters, TelemetrySink
-from common.skeleton import AvoidanceSpec
-from common.trajectory import FrameState
+from zenoh_teleop.common.arm.ft_sensor import FtNoise
+from zenoh_teleop.common.arm.human_stream import HumanInput
+from zenoh_teleop.common.arm.impedance import ImpedanceGains
+from zenoh_teleop.common.arm.skeleton import AvoidanceSpec
+from zenoh_teleop.common.arm.trajectory import FrameState
+from zenoh_teleop.common.bilateral.control import RobotState
+from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
+from zenoh_teleop.common.bilateral.models import Wrench
+from zenoh_teleop.common.config import ConfigError, Scenario
+from zenoh_teleop.common.math.geometry import Array, rotx
+from zenoh_teleop.common.node.teleop_node import (
+    CameraSnapshot,
+    EndpointNode,
+    NodeCounters,
+    TelemetrySink,
+)
 
 if TYPE_CHECKING:
-    from common.sim.arm import ArmWorldSpec
+    from zenoh_teleop.common.sim.arm import ArmWorldSpec
 
 R_MAP = rotx(math.pi)  # object-frame displacement -> channel coordinates (see the docstring)
 
 
 def arm_world_spec(scenario: Scenario) -> ArmWorldSpec:
-    """The :class:`common.sim.arm.ArmWorldSpec` of ``[arm]`` (imports PyBullet)."""
+    """The :class:`zenoh_teleop.common.sim.arm.ArmWorldSpec` of ``[arm]`` (imports PyBullet)."""
     from dataclasses import replace
 
-    from common.sim.arm import ArmSpecError, ArmWorldSpec, CameraSpec, SurfaceSpec
+    from zenoh_teleop.common.sim.arm import ArmSpecError, ArmWorldSpec, CameraSpec, SurfaceSpec
 
     arm = scenario.arm
     try:
@@ -116,7 +120,7 @@ def arm_controller_spec(scenario: Scenario) -> ArmControllerSpec:
 
 
 class ArmWorldLike(ArmSensing, Protocol):
-    """What this node needs of a world (``common.sim.arm.ArmWorld`` has it)."""
+    """What this node needs of a world (``zenoh_teleop.common.sim.arm.ArmWorld`` has it)."""
 
     @property
     def time_s(self) -> float: ...
@@ -300,7 +304,7 @@ def build_arm_slave(
     telemetry: TelemetrySink | None = None,
 ) -> ArmSlaveNode:
     """The arm slave of a scenario with ``[robot] slave = "arm"``."""
-    from common.sim.arm import ArmWorld
+    from zenoh_teleop.common.sim.arm import ArmWorld
 
     spec = arm_world_spec(scenario)
     world = ArmWorld(spec, np.random.default_rng([scenario.run.seed, 4]))

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from common.config import Scenario
-from common.geometry import Array, so3_log
-from common.models import EnvironmentModel, Wrench, rest_pose
+from zenoh_teleop.common.bilateral.models import EnvironmentModel, Wrench, rest_pose
+from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.math.geometry import Array, so3_log
 
 
 class EnvironmentContact:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from common.config import Scenario
-from common.node import TelemetrySink, TeleopNode, build_node
-from slave.environment_contact import EnvironmentContact
+from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.node.teleop_node import TelemetrySink, TeleopNode, build_node
+from zenoh_teleop.slave.environment_contact import EnvironmentContact
 
 
 def build_slave(

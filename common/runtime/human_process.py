@@ -2,9 +2,9 @@
 
 It stands in for a real tracker (camera + pose estimation) beside the slave arm: it declares
 the liveliness token ``teleop/<sid>/alive/human/<inc>`` and publishes
-:class:`common.human_stream.ScriptedHumanSource` messages on ``teleop/<sid>/human`` at
+:class:`common.arm.human_stream.ScriptedHumanSource` messages on ``teleop/<sid>/human`` at
 ``[human] rate_hz``, on its own clock (seconds since it started), until SIGINT/SIGTERM. A real
-tracker replaces it by publishing the same messages (``common.human``'s wire form).
+tracker replaces it by publishing the same messages (``zenoh_teleop.common.arm.human``'s wire form).
 """
 
 from __future__ import annotations
@@ -14,11 +14,10 @@ import time
 from pathlib import Path
 
 import zenoh
-
-from common.config import Scenario
-from common.human_stream import ScriptedHumanSource
-from common.net import declare_alive, human_key
-from common.runtime.rate import RateLoop
+from zenoh_teleop.common.arm.human_stream import ScriptedHumanSource
+from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.runtime.rate import RateLoop
+from zenoh_teleop.common.transport.net import declare_alive, human_key
 
 
 def run_human_process(

@@ -19,13 +19,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.config import Scenario
-from common.link_spec import link_specs
-from common.node import EndpointNode, TelemetrySink
-from common.stability import Verdict
-from common.telemetry import TelemetryWriter
-from netem.delay_line import DelayLine
-from netem.policy import LinkCounters, LinkPolicy
+from zenoh_teleop.common.bilateral.stability import Verdict
+from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.node.teleop_node import EndpointNode, TelemetrySink
+from zenoh_teleop.common.record.telemetry import TelemetryWriter
+from zenoh_teleop.netem.delay_line import DelayLine
+from zenoh_teleop.netem.link_spec import link_specs
+from zenoh_teleop.netem.policy import LinkCounters, LinkPolicy
 
 ProgressCallback = Callable[[float, float], None]  # (sim time s, duration s)
 # (role, scenario, sid, wall clock, telemetry sink) -> node; the application wires master/slave
@@ -123,7 +123,7 @@ def run_lockstep(
                 break
         sim_time = master.t_s
         if pictures_dir is not None:
-            from common.run_folder import write_camera_pictures
+            from zenoh_teleop.common.record.run_folder import write_camera_pictures
 
             for node in (master, slave):
                 write_camera_pictures(pictures_dir, node.role, node.camera_snapshots)
@@ -171,7 +171,7 @@ def _human_feed(scenario: Scenario, slave: EndpointNode) -> Callable[[float], No
     handler = slave.side_inputs().get("human")
     if scenario.human.source != "scripted" or handler is None:
         return None
-    from common.human_stream import ScriptedHumanSource
+    from zenoh_teleop.common.arm.human_stream import ScriptedHumanSource
 
     source = ScriptedHumanSource(scenario.human)
 

@@ -41,11 +41,13 @@ from types import FrameType
 from typing import Any
 
 import numpy as np
-
-from common.commands import RateLimitedLog, decode_command
-from common.config import Scenario
-from common.messages import new_incarnation
-from common.net import (
+from zenoh_teleop.common.bilateral.messages import new_incarnation
+from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.node.teleop_node import EndpointNode
+from zenoh_teleop.common.record.telemetry import TelemetryWriter
+from zenoh_teleop.common.runtime.rate import RateLoop
+from zenoh_teleop.common.transport.commands import RateLimitedLog, decode_command
+from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
     Mailbox,
     NetConfig,
@@ -56,9 +58,6 @@ from common.net import (
     open_session,
     state_key,
 )
-from common.node import EndpointNode
-from common.runtime.rate import RateLoop
-from common.telemetry import TelemetryWriter
 
 EXIT_OK, EXIT_UNSTABLE, EXIT_ERROR, EXIT_NO_PEER = 0, 1, 2, 3
 
@@ -190,7 +189,7 @@ def run_node_process(
     finally:
         if node is not None:
             report.update(_node_report(node))
-            from common.run_folder import write_camera_pictures
+            from zenoh_teleop.common.record.run_folder import write_camera_pictures
 
             write_camera_pictures(opts.out_dir, role, node.camera_snapshots)
         _write_json(opts.out_dir / "telemetry" / f"{role}.json", report)
@@ -341,7 +340,7 @@ def _node_report(node: EndpointNode) -> dict[str, Any]:
 
 
 def _write_json(path: Path, report: dict[str, Any]) -> None:
-    from common.summary import to_json_ready
+    from zenoh_teleop.common.record.summary import to_json_ready
 
     out = dict(report)
     io = out.pop("io", None)

@@ -1,7 +1,7 @@
 """Paper B's slave arm world in PyBullet: a torque-controlled 7-DOF arm with a wrist F/T sensor
 pressing a rigid tool on a compliant planar surface, seen by a fixed (eye-to-hand) camera.
 
-Frames (poses follow :mod:`common.geometry`; units SI: m, s, kg, N, N·m, rad, px):
+Frames (poses follow :mod:`zenoh_teleop.common.math.geometry`; units SI: m, s, kg, N, N·m, rad, px):
 
 * World "w" = PyBullet's world, z up, gravity ``-gravity_mps2`` along z. The arm's base stands
   upright at ``base_position_m``, turned by ``base_yaw_rad`` about z. (PyBullet's inverse
@@ -35,7 +35,7 @@ damping of the order of ``k dt``).
 F/T sensor: ``enableJointForceTorqueSensor`` on the fixed tool joint. PyBullet reports the
 wrench of link 7 on the tool about the tool's centre of mass; :meth:`ArmWorld.ft_raw` turns it
 into the wrench the tool exerts on the sensor, sensor frame, about the sensor origin (the
-convention of :mod:`common.ft_sensor`), adds bias and noise, and holds one sample per step.
+convention of :mod:`common.arm.ft_sensor`), adds bias and noise, and holds one sample per step.
 
 Precision note: ``getLinkState``'s ``worldLinkFramePosition`` is rounded to float32 in PyBullet
 3.2.7; poses here are built from the (double) centre-of-mass frame instead. PyBullet's
@@ -56,17 +56,16 @@ from types import TracebackType
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import PinholeCamera
-from common.checks import in_range, is_finite_real
-from common.ft_sensor import FtNoise, ToolLoad
-from common.geometry import Array, cross, inverse, make_pose, rotz, so3_exp
-from common.sim.arm_assets import (
+from zenoh_teleop.common.arm.ft_sensor import FtNoise, ToolLoad
+from zenoh_teleop.common.math.checks import in_range, is_finite_real
+from zenoh_teleop.common.math.geometry import Array, cross, inverse, make_pose, rotz, so3_exp
+from zenoh_teleop.common.sim.arm_assets import (
     IIWA_RELATIVE_PATH,
     arm_urdf_text,
     tool_urdf_block,
 )
-from common.sim.quiet import silenced_c_output
+from zenoh_teleop.common.sim.quiet import silenced_c_output
+from zenoh_teleop.common.vision.camera import PinholeCamera
 
 with silenced_c_output():  # PyBullet prints a build banner when imported
     import pybullet

@@ -74,11 +74,9 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import FeatureFrame, PinholeCamera
-from common.geometry import Array, make_pose, rotz
-from common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
-from common.sim.rendered_camera import (
+from zenoh_teleop.common.math.geometry import Array, make_pose, rotz
+from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
+from zenoh_teleop.common.sim.rendered_camera import (
     MIN_FEATURE_POINTS,
     RenderedCameraSpec,
     RenderedFeatureSource,
@@ -86,7 +84,8 @@ from common.sim.rendered_camera import (
     projection_matrix,
     with_calibration_error,
 )
-from common.vision.markers import MarkerLayout, corner_points
+from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
+from zenoh_teleop.common.vision.markers import MarkerLayout, corner_points
 
 __all__ = [
     "CameraWorkerError",
@@ -540,7 +539,8 @@ def _stop(process: Any, conn: Connection) -> None:
 class WorldWithCamera:
     """A node's world whose ``close()`` also stops its camera worker.
 
-    :class:`common.node.TeleopNode` closes only its world, so ``build_node`` hands it this
+    :class:`common.node.teleop_node.TeleopNode` closes only its world, so ``build_node`` hands it
+    this
     wrapper. The world's methods are bound once (no per-call forwarding cost); anything else
     is looked up on the world.
     """

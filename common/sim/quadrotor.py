@@ -1,6 +1,6 @@
 """One node's PyBullet world: a static target and paper A's 4-DOF quadrotor carrying the camera.
 
-Frames (see :mod:`common.geometry` for the pose conventions):
+Frames (see :mod:`zenoh_teleop.common.math.geometry` for the pose conventions):
 
 * World Σw = the PyBullet world, z up. Gravity is 0: paper A's robots are gravity-compensated.
 * Target Σo: static, at the world origin with ``R_wo = Rx(π)``, so its z axis points down,
@@ -33,10 +33,9 @@ from dataclasses import dataclass
 from types import TracebackType
 
 import numpy as np
-
-from common.checks import is_finite_real
-from common.geometry import Array, inverse, make_pose, rotz
-from common.sim.quiet import silenced_c_output
+from zenoh_teleop.common.math.checks import is_finite_real
+from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, rotz
+from zenoh_teleop.common.sim.quiet import silenced_c_output
 
 with silenced_c_output():  # PyBullet prints a build banner when imported
     import pybullet

@@ -49,7 +49,7 @@ period every time (at 30 Hz that is 6 % of the periods), while a 160x120 frame (
 detect + the rest of the tick ≈ 1.5 ms at 2.5 m) fits, up to ≈ 2.1 ms closer than 2 m
 where it overruns too: hence the 160x120 default. Inside the ticks of ``teleop run`` even
 160x120 costs 12-23 % loop overruns (analytic: 3-7 %), so nodes render in a camera process
-of their own (:mod:`common.sim.camera_worker`, one frame of latency; 4.5-12 %) unless
+of their own (:mod:`zenoh_teleop.common.sim.camera_worker`, one frame of latency; 4.5-12 %) unless
 ``[camera] worker`` is false; this class is what that process runs. The edge
 fit keeps it accurate: median corner error 0.05 px; single-frame pose error median 2-3 mm
 and 0.1° at 1.5-3 m (up to 2 cm in depth at 3 m), less once the observer averages frames.
@@ -70,19 +70,18 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import FeatureFrame, PinholeCamera
-from common.checks import in_range, is_finite_real
-from common.geometry import Array, inverse, make_pose, rotz
-from common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
-from common.sim.quiet import silenced_c_output
-from common.vision.detect import (
+from zenoh_teleop.common.math.checks import in_range, is_finite_real
+from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, rotz
+from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
+from zenoh_teleop.common.sim.quiet import silenced_c_output
+from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
+from zenoh_teleop.common.vision.detect import (
     CORNER_REFINEMENTS,
     MarkerDetector,
     initial_pose_from_frame,
     marker_texture,
 )
-from common.vision.markers import MarkerLayout, corner_points, quad_corners
+from zenoh_teleop.common.vision.markers import MarkerLayout, corner_points, quad_corners
 
 with silenced_c_output():
     import pybullet

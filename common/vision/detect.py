@@ -3,7 +3,7 @@
 Pixels follow OpenCV: ``(u, v)`` with the centre of the top-left pixel at ``(0, 0)``, u to
 the right, v down. Detected corners come back as *point ids* of
 :func:`common.vision.markers.corner_points` (``4 * position + corner``), so they index the
-observer's target points directly. Poses follow :mod:`common.geometry` (``g_co``: object
+observer's target points directly. Poses follow :mod:`common.math.geometry` (``g_co``: object
 frame to OpenCV camera frame, m).
 
 Corner accuracy. The detector's corners come from contours of the thresholded image, and
@@ -36,10 +36,9 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import FeatureFrame, PinholeCamera
-from common.geometry import Array, make_pose
-from common.vision.markers import CORNERS_PER_MARKER, MarkerLayout, dictionary_bits
+from zenoh_teleop.common.math.geometry import Array, make_pose
+from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
+from zenoh_teleop.common.vision.markers import CORNERS_PER_MARKER, MarkerLayout, dictionary_bits
 
 # name -> (OpenCV's corner refinement, whether the grey-level edge fit follows it)
 CORNER_REFINEMENTS: dict[str, tuple[int, bool]] = {
@@ -85,7 +84,7 @@ def marker_texture(
 
     Row 0 is the marker's top (corners 0-1), column 0 its left (corners 0-3); each module is
     ``module_px`` pixels. The image's outer edge is the quad of
-    :func:`common.vision.markers.quad_corners`. ``blur_modules`` > 0 blurs it with a
+    :func:`zenoh_teleop.common.vision.markers.quad_corners`. ``blur_modules`` > 0 blurs it with a
     Gaussian of that standard deviation (in modules): a stand-in for lens blur in renderers
     that point-sample, whose binary edges would otherwise quantise corners to whole pixels.
     """

@@ -37,9 +37,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-
-from common.checks import is_finite_real
-from common.geometry import Array
+from zenoh_teleop.common.math.checks import is_finite_real
+from zenoh_teleop.common.math.geometry import Array
 
 CORNERS_PER_MARKER = 4
 # Names of the DICT_<n>X<n>_<count> ArUco dictionaries (the same names as cv2.aruco's constants).

@@ -1,6 +1,6 @@
 """Shared fixtures of the integration tests: the ``teleop`` CLI as real child processes.
 
-Each command runs as ``python -m common.cli ...`` in the test's ``tmp_path``, in its own
+Each command runs as ``python -m common.app.cli ...`` in the test's ``tmp_path``, in its own
 session (process group), with stdout and stderr going to files (a pipe nobody reads could
 fill and stall a long run). On teardown whatever is still running is killed: the process
 group of each command and, because ``teleop run`` starts its children in sessions of their
@@ -20,7 +20,6 @@ import secrets
 import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -28,10 +27,10 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-from common.net import free_tcp_port
-from common.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
-from netem.tcp_proxy import send_control
+from zenoh_teleop.common.app.launcher import teleop_command
+from zenoh_teleop.common.record.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
+from zenoh_teleop.common.transport.net import free_tcp_port
+from zenoh_teleop.netem.tcp_proxy import send_control
 
 # pybullet prints these on stdout/stderr when imported; they are not the CLI's own output.
 PYBULLET_BANNER_PREFIXES = ("pybullet build time", "argv[0]=")
@@ -119,7 +118,7 @@ class CliProcess:
         self.stderr_path = cwd / f"{name}.stderr"
         with open(self.stdout_path, "wb") as out, open(self.stderr_path, "wb") as err:
             self.popen = subprocess.Popen(
-                [sys.executable, "-m", "common.cli", *args],
+                [*teleop_command(), *args],
                 cwd=cwd,
                 stdin=subprocess.DEVNULL,
                 stdout=out,

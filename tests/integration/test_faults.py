@@ -31,10 +31,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
-
-from common.config import load_scenario
-from common.safety import default_peer_timeout_s
-from common.telemetry import TelemetryLog
+from zenoh_teleop.common.bilateral.safety import default_peer_timeout_s
+from zenoh_teleop.common.config import load_scenario
+from zenoh_teleop.common.record.telemetry import TelemetryLog
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import NodeRig, RigFactory

@@ -18,7 +18,7 @@ drop into hold. Checked:
   sent (same position as the master's own log at the send time, delay ~0.54 s), it stays
   engaged, and its control force stays within its limit;
 * its loop timing: overrun fraction compared with the master's in the same run (same work,
-  no flood) and with a bare ``RateLoop`` (``common.bench.bench_bare_loop``) run beside it.
+  no flood) and with a bare ``RateLoop`` (``common.app.bench.bench_bare_loop``) run beside it.
 """
 
 from __future__ import annotations
@@ -37,11 +37,10 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
-
-from common.messages import Rejection
-from common.net import NetConfig, net_state_key, open_session, wait_matched
-from common.runtime.realtime import status_key
-from common.telemetry import TelemetryLog
+from zenoh_teleop.common.bilateral.messages import Rejection
+from zenoh_teleop.common.record.telemetry import TelemetryLog
+from zenoh_teleop.common.runtime.realtime import status_key
+from zenoh_teleop.common.transport.net import NetConfig, net_state_key, open_session, wait_matched
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import RigFactory
@@ -325,7 +324,7 @@ def flood(publisher: zenoh.Publisher, payloads: list[bytes]) -> float:
 
 def start_bare_loop(seconds: float) -> subprocess.Popen[bytes]:
     code = (
-        "import json; from common.bench import bench_bare_loop; "
+        "import json; from zenoh_teleop.common.app.bench import bench_bare_loop; "
         f"print(json.dumps(bench_bare_loop({seconds})))"
     )
     return subprocess.Popen(

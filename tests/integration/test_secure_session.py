@@ -1,7 +1,9 @@
-"""Real Zenoh sessions through a router configured by ``teleop secure-setup`` (common.security).
+"""Real Zenoh sessions through a router configured by ``teleop secure-setup``
+(common.transport.security).
 
 A router session is opened from the generated ``router.json5`` on a free loopback port, and
-clients from the generated ``<identity>.json5``, all through ``common.net.open_session`` as
+clients from the generated ``<identity>.json5``, all through ``common.transport.net.open_session``
+as
 the ``teleop`` commands do. Every "never arrives" assertion waits first for a message that is
 allowed on the same path, then gives the denied one a bounded grace period.
 The mTLS variants need the ``openssl`` tool and are skipped without it.
@@ -20,8 +22,8 @@ from typing import Any
 
 import pytest
 import zenoh
-
-from common.net import (
+from zenoh_teleop.common.runtime.realtime import status_key
+from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
     Mailbox,
     NetConfig,
@@ -34,8 +36,11 @@ from common.net import (
     state_key,
     wait_matched,
 )
-from common.runtime.realtime import status_key
-from common.security import SecureSetupConfig, SecureSetupFiles, write_secure_setup
+from zenoh_teleop.common.transport.security import (
+    SecureSetupConfig,
+    SecureSetupFiles,
+    write_secure_setup,
+)
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -318,7 +323,7 @@ def test_teleop_commands_run_a_session_through_the_secured_router(
     teleop_cli: Any, tmp_path: Path, kind: str
 ) -> None:
     """The printed commands (router, master, slave, link) complete a short run under the ACL."""
-    from common.security import setup_commands
+    from zenoh_teleop.common.transport.security import setup_commands
 
     _, setup = local_setup(tmp_path, kind)
     files = write_secure_setup(setup)

@@ -22,8 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pytest
-
-from common.sweep import add_sweep_arguments, build_plan, run_sweep_command
+from zenoh_teleop.common.app.sweep import add_sweep_arguments, build_plan, run_sweep_command
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import ProcessTable
@@ -34,7 +33,7 @@ DURATION_S = 2.0
 N_POINTS = 6
 SWEEP_SCRIPT = """
 import argparse, sys
-from common.sweep import add_sweep_arguments, run_sweep_command
+from zenoh_teleop.common.app.sweep import add_sweep_arguments, run_sweep_command
 parser = argparse.ArgumentParser()
 add_sweep_arguments(parser)
 try:

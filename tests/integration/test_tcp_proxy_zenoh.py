@@ -1,7 +1,8 @@
-"""netem.tcp_proxy with real Zenoh sessions and as its own process, on loopback.
+"""zenoh_teleop.netem.tcp_proxy with real Zenoh sessions and as its own process, on loopback.
 
 Session A listens on a free port; session B connects to A only through the proxy (forward =
-B -> A, backward = A -> B). Multicast scouting is off (common.net's default); gossip is on.
+B -> A, backward = A -> B). Multicast scouting is off (common.transport.net's default); gossip is
+on.
 What these tests establish about Zenoh 1.10 (documented in netem/tcp_proxy.py):
 
 * B as ``client`` or as a non-listening ``peer`` with the proxy as its only endpoint: all traffic
@@ -29,8 +30,7 @@ from contextlib import ExitStack
 
 import pytest
 import zenoh
-
-from common.net import (
+from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
     Mailbox,
     NetConfig,
@@ -42,8 +42,8 @@ from common.net import (
     state_key,
     wait_matched,
 )
-from netem.policy import LinkDirectionSpec
-from netem.tcp_proxy import ProxyRoute, TcpLinkProxy, send_control
+from zenoh_teleop.netem.policy import LinkDirectionSpec
+from zenoh_teleop.netem.tcp_proxy import ProxyRoute, TcpLinkProxy, send_control
 
 pytestmark = pytest.mark.integration
 
@@ -226,7 +226,7 @@ def test_cli_process_is_controlled_over_its_control_port() -> None:
         route = f"127.0.0.1:0=127.0.0.1:{target.getsockname()[1]}"
         args = ["--route", route, "--forward-delay", "0.03", "--backward-delay", "0.05"]
         proc = subprocess.Popen(
-            [sys.executable, "-m", "netem.tcp_proxy", *args, "--control-port", "0"],
+            [sys.executable, "-m", "zenoh_teleop.netem.tcp_proxy", *args, "--control-port", "0"],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             text=True,

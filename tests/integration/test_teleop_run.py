@@ -18,8 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pytest
-
-from common.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
+from zenoh_teleop.common.record.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import CliProcess, TeleopCli
@@ -152,9 +151,11 @@ def test_real_time_and_sim_time_reach_the_same_steady_state(
 
 
 def pids_of(proc: CliProcess, command: str) -> list[int]:
-    """The launcher's children running ``python -m common.cli <command> ...``."""
+    """The launcher's children running ``python -P -m common.app.cli <command> ...``."""
     return [
-        pid for pid, argv in proc.children().items() if argv[1:4] == ["-m", "common.cli", command]
+        pid
+        for pid, argv in proc.children().items()
+        if argv[1:5] == ["-P", "-m", "zenoh_teleop.common.app.cli", command]
     ]
 
 

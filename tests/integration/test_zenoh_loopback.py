@@ -1,4 +1,5 @@
-"""Real Zenoh sessions on loopback (free ports, multicast scouting off) through common.net."""
+"""Real Zenoh sessions on loopback (free ports, multicast scouting off) through
+common.transport.net."""
 
 from __future__ import annotations
 
@@ -14,8 +15,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 import zenoh
-
-from common.net import (
+from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
     Mailbox,
     NetConfig,
@@ -209,7 +209,7 @@ def test_frozen_peer_is_declared_dead_after_one_lease(port: int) -> None:
     child_code = textwrap.dedent(
         f"""
         import sys
-        from common.net import NetConfig, declare_alive, open_session
+        from zenoh_teleop.common.transport.net import NetConfig, declare_alive, open_session
         session = open_session(NetConfig(connect=("{listen_endpoint(port)}",), lease_s={lease_s}))
         token = declare_alive(session, "{SID}", "slave")
         print("up", flush=True)

@@ -14,9 +14,8 @@ import json
 from pathlib import Path
 
 import pytest
-
-from common.config import load_scenario
-from common.run_simtime import run_simtime
+from zenoh_teleop.common.app.run_simtime import run_simtime
+from zenoh_teleop.common.config import load_scenario
 
 AVOID_MARGIN_M = 0.025
 

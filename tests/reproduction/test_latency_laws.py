@@ -9,10 +9,9 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-from common.config import load_scenario
-from common.run_simtime import run_simtime
-from common.sweep import point_id
+from zenoh_teleop.common.app.run_simtime import run_simtime
+from zenoh_teleop.common.app.sweep import point_id
+from zenoh_teleop.common.config import load_scenario
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -92,8 +91,8 @@ def test_popc_survives_jitter_and_loss_where_paper_does_not(
 
 def test_sweep_point_and_run_sim_time_give_the_same_numbers(tmp_path: Path) -> None:
     """A sweep row and `teleop run --sim-time` of the same point are the same computation."""
-    from common.cli import main as teleop
-    from common.sweep import run_point  # noqa: F401  (the worker entry point used by sweeps)
+    from zenoh_teleop.common.app.cli import main as teleop
+    from zenoh_teleop.common.app.sweep import run_point  # noqa: F401  (the worker entry point used by sweeps)
 
     out_sweep = tmp_path / "sweep"
     status = teleop(

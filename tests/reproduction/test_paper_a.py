@@ -11,11 +11,10 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-from common.cli import main as teleop
-from common.config import load_scenario
-from common.run_folder import read_summary
-from common.run_simtime import run_simtime
+from zenoh_teleop.common.app.cli import main as teleop
+from zenoh_teleop.common.app.run_simtime import run_simtime
+from zenoh_teleop.common.config import load_scenario
+from zenoh_teleop.common.record.run_folder import read_summary
 
 DELAYS = ["link.m2s_delay_s=0.54", "link.s2m_delay_s=0.88"]
 

@@ -1,6 +1,6 @@
 """Paper B's results reproduced on the PyBullet arm (KUKA iiwa, torque control at 1 kHz, F/T
 noise 0.05 N / 2 mN·m, a 46000 N/m surface with 8 landmarks, a fixed camera 1.06 m away with
-0.5 px pixel noise), with :class:`common.arm_controller.ArmController` in the loop.
+0.5 px pixel noise), with :class:`zenoh_teleop.common.arm.controller.ArmController` in the loop.
 
 The press task is the paper's (Section 6.1): after a 0.5 s rest, approach the surface centre
 to a 1 cm stand-off (0.05 m/s, 0.05 m/s²), press 5 mm past the *estimated* surface along its
@@ -28,12 +28,11 @@ import math
 
 import numpy as np
 import pytest
-
-from common.arm_controller import ArmControllerSpec
-from common.arm_task import ArmTaskResult, line_plan_world, run_arm_task, run_press_task
-from common.human import ScriptedHuman
-from common.sim.arm import ArmWorld, ArmWorldSpec, CameraSpec, SurfaceSpec
-from common.skeleton import AvoidanceSpec
+from zenoh_teleop.common.arm.controller import ArmControllerSpec
+from zenoh_teleop.common.arm.human import ScriptedHuman
+from zenoh_teleop.common.arm.skeleton import AvoidanceSpec
+from zenoh_teleop.common.sim.arm import ArmWorld, ArmWorldSpec, CameraSpec, SurfaceSpec
+from zenoh_teleop.slave.arm_task import ArmTaskResult, line_plan_world, run_arm_task, run_press_task
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 

@@ -6,9 +6,8 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
-
-from common.cli import main as teleop
-from common.run_folder import read_summary
+from zenoh_teleop.common.app.cli import main as teleop
+from zenoh_teleop.common.record.run_folder import read_summary
 
 
 @pytest.fixture(scope="module")

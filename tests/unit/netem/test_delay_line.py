@@ -1,4 +1,4 @@
-"""Tests of netem.delay_line: order, ties, boundaries and next_due."""
+"""Tests of zenoh_teleop.netem.delay_line: order, ties, boundaries and next_due."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ import math
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-
-from netem.delay_line import DelayLine
+from zenoh_teleop.netem.delay_line import DelayLine
 
 
 def test_pops_in_delivery_time_order() -> None:

@@ -15,8 +15,7 @@ import textwrap
 from collections.abc import Sequence
 
 import pytest
-
-from netem.kernel_netem import (
+from zenoh_teleop.netem.kernel_netem import (
     DEFAULT_SUBNET,
     KernelNetemError,
     KernelSpecError,
@@ -29,7 +28,7 @@ from netem.kernel_netem import (
     tc_netem_args,
     tc_netem_commands,
 )
-from netem.policy import LinkDirectionSpec as Spec
+from zenoh_teleop.netem.policy import LinkDirectionSpec as Spec
 
 HEAD = ["tc", "qdisc", "replace", "dev", "veth-a", "root", "handle", "1:", "netem"]
 

@@ -15,9 +15,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.special import ndtri
-
-from netem.delay_line import DelayLine
-from netem.policy import LinkCounters, LinkDirectionSpec, LinkPolicy, LinkSpecError
+from zenoh_teleop.netem.delay_line import DelayLine
+from zenoh_teleop.netem.policy import LinkCounters, LinkDirectionSpec, LinkPolicy, LinkSpecError
 
 N = 20_000
 DT = 0.002  # 500 Hz send period (s)

@@ -17,9 +17,8 @@ import time
 from collections.abc import Callable, Iterator
 
 import pytest
-
-from netem.policy import LinkDirectionSpec, LinkSpecError
-from netem.tcp_proxy import (
+from zenoh_teleop.netem.policy import LinkDirectionSpec, LinkSpecError
+from zenoh_teleop.netem.tcp_proxy import (
     ControlError,
     ControlServer,
     ProxyError,

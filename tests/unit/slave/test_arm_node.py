@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-
-from common.config import load_scenario
-from slave.arm_node import build_arm_slave
+from zenoh_teleop.common.config import load_scenario
+from zenoh_teleop.slave.arm_node import build_arm_slave
 
 
 def test_the_first_frames_do_not_move_the_estimate_off_the_prior() -> None:

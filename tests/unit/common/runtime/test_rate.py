@@ -5,8 +5,7 @@ from __future__ import annotations
 import random
 
 import pytest
-
-from common.runtime.rate import RateConfigError, RateLoop
+from zenoh_teleop.common.runtime.rate import RateConfigError, RateLoop
 
 
 class FakeClock:

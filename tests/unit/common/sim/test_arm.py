@@ -9,10 +9,9 @@ from pathlib import Path
 import numpy as np
 import pybullet_data
 import pytest
-
-from common.ft_sensor import FtNoise, compensate_tool_weight, transform_wrench
-from common.geometry import inverse, make_pose, so3_exp, so3_log
-from common.sim.arm import (
+from zenoh_teleop.common.arm.ft_sensor import FtNoise, compensate_tool_weight, transform_wrench
+from zenoh_teleop.common.math.geometry import inverse, make_pose, so3_exp, so3_log
+from zenoh_teleop.common.sim.arm import (
     DOF,
     IIWA_JOINT_LIMITS_RAD,
     ArmSpecError,

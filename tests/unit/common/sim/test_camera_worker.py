@@ -18,20 +18,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from common.app import build_role
-from common.config import load_scenario
-from common.geometry import make_pose, rotx, rotz
-from common.runtime.lockstep import run_lockstep
-from common.sim.camera_worker import (
+from zenoh_teleop.common.app.roles import build_role
+from zenoh_teleop.common.config import load_scenario
+from zenoh_teleop.common.math.geometry import make_pose, rotx, rotz
+from zenoh_teleop.common.runtime.lockstep import run_lockstep
+from zenoh_teleop.common.sim.camera_worker import (
     CameraWorkerError,
     CameraWorkerSpecError,
     WorkerFeatureSource,
     WorldWithCamera,
 )
-from common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
-from common.sim.rendered_camera import RenderedCameraSpec, RenderedFeatureSource
-from common.vision.markers import MarkerLayout, corner_points
+from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
+from zenoh_teleop.common.sim.rendered_camera import RenderedCameraSpec, RenderedFeatureSource
+from zenoh_teleop.common.vision.markers import MarkerLayout, corner_points
 
 LAYOUT = MarkerLayout()
 NOISY = RenderedCameraSpec(noise_px=0.3, image_noise_std=3.0)  # both noise draws in play
@@ -168,10 +167,10 @@ def test_bad_parameters_are_rejected_before_a_process_starts() -> None:
 
 _ORPHAN_PARENT = """
 import sys, numpy as np
-from common.sim.camera_worker import WorkerFeatureSource
-from common.sim.rendered_camera import RenderedCameraSpec
-from common.vision.markers import MarkerLayout
-from common.geometry import make_pose, rotz
+from zenoh_teleop.common.sim.camera_worker import WorkerFeatureSource
+from zenoh_teleop.common.sim.rendered_camera import RenderedCameraSpec
+from zenoh_teleop.common.vision.markers import MarkerLayout
+from zenoh_teleop.common.math.geometry import make_pose, rotz
 if __name__ == "__main__":
     g = make_pose(rotz(0.0), np.array([0.0, 0.0, 2.0]))
     worker = WorkerFeatureSource(MarkerLayout(), RenderedCameraSpec(), np.random.default_rng(0), g)

@@ -7,9 +7,8 @@ import math
 import numpy as np
 import pybullet
 import pytest
-
-from common.geometry import inverse, make_pose, rotx, rotz, se3_log
-from common.sim.quadrotor import (
+from zenoh_teleop.common.math.geometry import inverse, make_pose, rotx, rotz, se3_log
+from zenoh_teleop.common.sim.quadrotor import (
     CAMERA_LINK,
     QuadrotorSpec,
     QuadrotorSpecError,

@@ -16,12 +16,9 @@ import cv2
 import numpy as np
 import pybullet
 import pytest
-
-from common.camera import PinholeCamera
-from common.geometry import make_pose, pose_from_rotvec, rotz
-from common.observer import VisualMotionObserver
-from common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
-from common.sim.rendered_camera import (
+from zenoh_teleop.common.math.geometry import make_pose, pose_from_rotvec, rotz
+from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
+from zenoh_teleop.common.sim.rendered_camera import (
     RenderedCameraSpec,
     RenderedCameraSpecError,
     RenderedFeatureSource,
@@ -34,7 +31,9 @@ from common.sim.rendered_camera import (
     save_snapshots,
     view_matrix,
 )
-from common.vision.markers import MarkerLayout, corner_points
+from zenoh_teleop.common.vision.camera import PinholeCamera
+from zenoh_teleop.common.vision.markers import MarkerLayout, corner_points
+from zenoh_teleop.common.vision.observer import VisualMotionObserver
 
 LAYOUT = MarkerLayout()
 VGA_QUARTER = RenderedCameraSpec(width=320, height=240)

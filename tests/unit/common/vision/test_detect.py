@@ -9,10 +9,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-
-from common.camera import FeatureFrame, PinholeCamera
-from common.geometry import inverse, make_pose, rotx, rotz, so3_log
-from common.vision.detect import (
+from zenoh_teleop.common.math.geometry import inverse, make_pose, rotx, rotz, so3_log
+from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
+from zenoh_teleop.common.vision.detect import (
     DetectorConfigError,
     MarkerDetector,
     initial_pose_from_frame,
@@ -20,7 +19,7 @@ from common.vision.detect import (
     offset_quads,
     refine_edges,
 )
-from common.vision.markers import MarkerLayout, corner_points
+from zenoh_teleop.common.vision.markers import MarkerLayout, corner_points
 
 LAYOUT = MarkerLayout(ids=(3, 8), centers_m=((-0.2, 0.0), (0.2, 0.0)), size_m=0.25)
 MODULE_PX = 10

@@ -12,10 +12,9 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-
-from common.camera import PinholeCamera
-from common.geometry import make_pose, rotz
-from common.vision.markers import (
+from zenoh_teleop.common.math.geometry import make_pose, rotz
+from zenoh_teleop.common.vision.camera import PinholeCamera
+from zenoh_teleop.common.vision.markers import (
     MarkerLayout,
     MarkerLayoutError,
     corner_points,

@@ -1,0 +1,435 @@
+"""``teleop bench``: performance figures as JSON, each with a baseline from the same run.
+
+The machines are shared and noisy, so every figure comes with a baseline measured in the
+same process right before it, and the ratio between the two is the number to compare
+across runs.
+
+``--sim``: simulated-time speed of ``paper-contact`` (two nodes, 1 kHz physics, 500 Hz
+control, 30 Hz features) against the bare physics of the same two worlds.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from zenoh_teleop.common.app.launcher import teleop_command
+from zenoh_teleop.common.app.roles import build_role
+from zenoh_teleop.common.config import load_scenario
+from zenoh_teleop.common.node.teleop_node import initial_pose, target_points
+from zenoh_teleop.common.runtime.lockstep import run_lockstep
+
+
+def _percentiles_us(samples_s: list[float]) -> dict[str, float]:
+    a = np.asarray(samples_s) * 1e6
+    return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99))}
+
+
+def bench_physics_only(seconds: float) -> dict[str, Any]:
+    """Two quadrotor worlds stepped with a constant wrench: the floor of the sim's cost."""
+    from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
+
+    scenario = load_scenario("paper-contact")
+    spec = QuadrotorSpec(physics_hz=scenario.run.physics_hz)
+    worlds = [
+        QuadrotorWorld(spec, target_points(scenario), initial_pose(scenario, role))
+        for role in ("master", "slave")
+    ]
+    substeps = round(scenario.run.physics_hz / scenario.run.control_hz)
+    n = round(seconds * scenario.run.control_hz)
+    zero = np.zeros(3)
+    started = time.perf_counter()
+    for _ in range(n):
+        for w in worlds:
+            w.apply_body_wrench(zero, zero)
+            w.step(substeps)
+            w.relative_pose()
+            w.body_velocity()
+    wall = time.perf_counter() - started
+    for w in worlds:
+        w.close()
+    return {"speed_x_realtime": seconds / wall, "wall_s": wall}
+
+
+def bench_sim(seconds: float) -> dict[str, Any]:
+    """Simulated-time speed of paper-contact with everything in the loop."""
+    scenario = load_scenario("paper-contact", duration_s=seconds)
+    baseline = bench_physics_only(seconds)
+    with tempfile.TemporaryDirectory() as tmp:
+        tick_times: list[float] = []
+        result = run_lockstep(scenario, Path(tmp), build_role, tick_times=tick_times)
+    speed = result.speed_x_realtime
+    return {
+        "scenario": scenario.name,
+        "sim_seconds": result.sim_time_s,
+        "speed_x_realtime": speed,
+        "physics_only_speed_x_realtime": baseline["speed_x_realtime"],
+        "ratio_to_physics_only": speed / baseline["speed_x_realtime"],
+        "tick_pair": _percentiles_us(tick_times),
+        "control_hz": scenario.run.control_hz,
+        "physics_hz": scenario.run.physics_hz,
+        "camera_hz": scenario.camera.rate_hz,
+    }
+
+
+def _state_message(seq: int, t: float) -> Any:
+    from zenoh_teleop.common.bilateral.messages import StateMessage
+
+    v = np.array([0.1, -0.2, 2.5])
+    return StateMessage(
+        sid="bench",
+        role="master",
+        seq=seq,
+        t=t,
+        ts=seq * 0.002,
+        p=v,
+        zeta=v * 0.1,
+        vel=v * 0.01,
+        omega=v * 0.01,
+        f=v,
+        tau=v * 0.1,
+    )
+
+
+def _paced(n: int, rate_hz: float, send: Any) -> None:
+    from zenoh_teleop.common.runtime.rate import RateLoop
+
+    loop = RateLoop(1.0 / rate_hz)
+    for k in range(n):
+        send(k)
+        loop.wait()
+
+
+def _wait_count(counter: list[Any], n: int, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while len(counter) < n and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
+def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
+    """One-way latency of the node state path vs a bare Zenoh put of the same bytes.
+
+    Two sessions in this process on loopback; the project path is build + encode + put +
+    receive + decode/validate; the bare path puts the same number of bytes with the same QoS
+    (REAL_TIME, DROP, express) and only receives them. Latencies use the monotonic clock.
+    Both streams share the session pair, in alternating blocks, so they see the same load.
+    """
+    from zenoh_teleop.common.bilateral.messages import StateDecoder, encode
+    from zenoh_teleop.common.transport.net import (
+        NetConfig,
+        declare_state_publisher,
+        free_tcp_port,
+        open_session,
+        wait_matched,
+    )
+
+    port = free_tcp_port()
+    a = open_session(NetConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+    b = open_session(NetConfig(connect=(f"tcp/127.0.0.1:{port}",)))
+    project: list[float] = []
+    bare: list[float] = []
+    decoder = StateDecoder(sid="bench", role="master")
+
+    def on_project(sample: Any) -> None:
+        msg = decoder.decode(sample.payload.to_bytes(), time.time())
+        if msg is not None:
+            project.append(time.monotonic() - msg.t)
+
+    def on_bare(sample: Any) -> None:
+        data = sample.payload.to_bytes()
+        sent = float(np.frombuffer(data[:8], dtype=np.float64)[0])
+        bare.append(time.monotonic() - sent)
+
+    subs = [
+        b.declare_subscriber("bench/project", on_project),
+        b.declare_subscriber("bench/bare", on_bare),
+    ]
+    pub_project = declare_state_publisher(a, "bench/project")
+    pub_bare = declare_state_publisher(a, "bench/bare")  # same QoS: isolate our code's cost
+    wait_matched(pub_project, 10.0)
+    wait_matched(pub_bare, 10.0)
+    size = len(encode(_state_message(0, 0.0)))
+    filler = bytes(size - 8)
+
+    def send(k: int) -> None:
+        # alternate blocks of 50 messages, so the two paths never compete for the same tick;
+        # the message's t carries the monotonic send time (the decoder only rejects the future)
+        if (k // 50) % 2 == 0:
+            pub_project.put(encode(_state_message(k, time.monotonic())))
+        else:
+            pub_bare.put(np.float64(time.monotonic()).tobytes() + filler)
+
+    _paced(2 * n, rate_hz, send)
+    _wait_count(project, n, 5.0)
+    _wait_count(bare, n, 5.0)
+    for sub in subs:
+        sub.undeclare()
+    b.close()
+    a.close()
+    p_us, b_us = np.asarray(project) * 1e6, np.asarray(bare) * 1e6
+    return {
+        "messages": n,
+        "bytes": size,
+        "project_median_us": float(np.median(p_us)),
+        "project_p99_us": float(np.percentile(p_us, 99)),
+        "bare_median_us": float(np.median(b_us)),
+        "bare_p99_us": float(np.percentile(b_us, 99)),
+        "overhead_median_us": float(np.median(p_us) - np.median(b_us)),
+        "ratio_median": float(np.median(p_us) / np.median(b_us)),
+        "project_received": len(project),
+        "bare_received": len(bare),
+    }
+
+
+def bench_link(seconds: float = 10.0, rate_hz: float = 500.0) -> dict[str, Any]:
+    """Delay accuracy of a real ``teleop link`` process at 540/880 ms, 500 Hz both ways."""
+    import os
+    import signal
+    import subprocess
+
+    from zenoh_teleop.common.bilateral.messages import StateDecoder, StateMessage, encode
+    from zenoh_teleop.common.transport.net import (
+        LivelinessWatch,
+        NetConfig,
+        declare_state_publisher,
+        free_tcp_port,
+        net_state_key,
+        open_session,
+        state_key,
+    )
+
+    delays = {"m2s": 0.54, "s2m": 0.88}
+    port = free_tcp_port()
+    sid = "benchlink"
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [
+            *teleop_command(),
+            "link",
+            "paper-experiment",
+            "--sid",
+            sid,
+            "--out",
+            tmp,
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--set",
+            f"link.m2s_delay_s={delays['m2s']}",
+            "--set",
+            f"link.s2m_delay_s={delays['s2m']}",
+        ]
+        session = open_session(NetConfig(listen=(f"tcp/127.0.0.1:{port}",)), 1.42)
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        )
+        errors: dict[str, list[float]] = {"m2s": [], "s2m": []}
+        try:
+            with LivelinessWatch(session, sid) as watch:
+                if not watch.wait_for({"link"}, 60.0):
+                    raise RuntimeError("teleop link did not come up within 60 s")
+            decoders = {
+                d: StateDecoder(sid=sid, role=r) for d, r in (("m2s", "master"), ("s2m", "slave"))
+            }
+
+            def on_net(direction: str) -> Any:
+                def cb(sample: Any) -> None:
+                    now = time.time()
+                    msg = decoders[direction].decode(sample.payload.to_bytes(), now)
+                    if msg is not None:
+                        errors[direction].append(now - msg.t - delays[direction])
+
+                return cb
+
+            subs = [
+                session.declare_subscriber(net_state_key(sid, "master"), on_net("m2s")),
+                session.declare_subscriber(net_state_key(sid, "slave"), on_net("s2m")),
+            ]
+            pubs = {
+                r: declare_state_publisher(session, state_key(sid, r)) for r in ("master", "slave")
+            }
+
+            def send(k: int) -> None:
+                for role, pub in pubs.items():
+                    m = _state_message(k, time.time())
+                    pub.put(encode(StateMessage(**{**_fields(m), "sid": sid, "role": role})))
+
+            _paced(round(seconds * rate_hz), rate_hz, send)
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:
+                time.sleep(0.05)  # let the last 0.88 s of held messages arrive
+            for sub in subs:
+                sub.undeclare()
+        finally:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=10)
+            session.close()
+    out: dict[str, Any] = {"seconds": seconds, "rate_hz": rate_hz}
+    all_err = np.abs(np.concatenate([np.asarray(e) for e in errors.values()])) * 1e3
+    for d, e in errors.items():
+        a = np.abs(np.asarray(e)) * 1e3
+        out[d] = {
+            "received": int(a.size),
+            "median_ms": float(np.median(a)),
+            "p99_ms": float(np.percentile(a, 99)),
+        }
+    out["delay_err_ms"] = {
+        "median": float(np.median(all_err)),
+        "p99": float(np.percentile(all_err, 99)),
+    }
+    return out
+
+
+def _fields(msg: Any) -> dict[str, Any]:
+    return {name: getattr(msg, name) for name in msg.__slots__}
+
+
+def bench_bare_loop(seconds: float = 5.0, rate_hz: float = 500.0) -> dict[str, Any]:
+    """A RateLoop doing nothing: what this machine's scheduler alone costs a 500 Hz loop.
+
+    On the shared VMs used here even this loop sees wake-ups tens of ms late now and then,
+    so it is the baseline the node loops are compared with.
+    """
+    from zenoh_teleop.common.runtime.rate import RateLoop
+    from zenoh_teleop.common.runtime.realtime import tune_for_real_time
+
+    tune_for_real_time()
+    loop = RateLoop(1.0 / rate_hz)
+    for _ in range(round(seconds * rate_hz)):
+        loop.wait()
+    st = loop.stats
+    return {
+        "rate_hz": st.achieved_rate_hz,
+        "overrun_frac": st.overrun_frac,
+        "lateness_median_ms": st.lateness_median_s * 1e3,
+        "lateness_p99_ms": st.lateness_p99_s * 1e3,
+        "lateness_max_ms": st.lateness_max_s * 1e3,
+    }
+
+
+def bench_camera_node(seconds: float = 10.0) -> dict[str, Any]:
+    """Rendered-camera cost per frame, the camera worker's round trip, and the loop timing of
+    ``teleop run`` with rendered cameras (160x120, 30 Hz) in camera workers, rendered inside
+    the control tick, and with the analytic camera, one after the other in this run.
+
+    ``overrun_frac`` sums up the three runs (worst node of each); ``worker_overrun_ratio``
+    divides the worker's by the analytic run's (the acceptance figure: within about 1.5).
+    """
+    from zenoh_teleop.common.sim.camera_worker import bench_worker
+    from zenoh_teleop.common.sim.rendered_camera import bench_camera
+
+    rendered = ["--set", "camera.mode=rendered", "--set", "camera.width=160"]
+    rendered += ["--set", "camera.height=120"]
+    runs = {
+        "teleop_run_rendered_worker": bench_loop(
+            seconds, [*rendered, "--set", "camera.worker=true"]
+        ),
+        "teleop_run_rendered_in_loop": bench_loop(
+            seconds, [*rendered, "--set", "camera.worker=false"]
+        ),
+        "teleop_run_analytic": bench_loop(seconds, ["--set", "camera.mode=analytic"]),
+    }
+    overruns = {
+        "worker": runs["teleop_run_rendered_worker"]["overrun_frac"],
+        "in_loop": runs["teleop_run_rendered_in_loop"]["overrun_frac"],
+        "analytic": runs["teleop_run_analytic"]["overrun_frac"],
+    }
+    return {
+        **bench_camera(),
+        "worker": bench_worker(),
+        **runs,
+        "overrun_frac": overruns,
+        "worker_overrun_ratio": overruns["worker"] / overruns["analytic"]
+        if overruns["analytic"] > 0
+        else None,
+    }
+
+
+def bench_loop(
+    seconds: float = 20.0, extra_args: list[str] | None = None, baseline_hz: float = 500.0
+) -> dict[str, Any]:
+    """Loop timing of a full ``teleop run`` (master, slave and link processes; the default
+    scenario unless ``extra_args`` names one), with a bare loop at ``baseline_hz`` after it."""
+    import json
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [
+            *teleop_command(),
+            "run",
+            "--duration",
+            str(seconds),
+            "--quiet",
+            "--no-plots",
+            "--out",
+            str(out),
+            *(extra_args or []),
+        ]
+        subprocess.run(cmd, check=False, capture_output=True, timeout=seconds * 4 + 120)
+        summary = json.loads((out / "summary.json").read_text())
+    loop = summary.get("loop", {})
+    rates = [v.get("rate_hz", float("nan")) for v in loop.values()]
+    overruns = [v.get("overrun_frac", float("nan")) for v in loop.values()]
+    baseline = bench_bare_loop(rate_hz=baseline_hz)
+    worst = float(np.nanmax(overruns)) if overruns else float("nan")
+    return {
+        "seconds": seconds,
+        "rate_hz": float(np.nanmin(rates)) if rates else float("nan"),
+        "overrun_frac": worst,
+        "per_node": loop,
+        "stable": summary.get("stable"),
+        "baseline_bare_loop": baseline,
+        "overrun_ratio_to_bare_loop": worst / baseline["overrun_frac"]
+        if baseline["overrun_frac"] > 0
+        else None,
+    }
+
+
+def bench_arm(seconds: float = 15.0) -> dict[str, Any]:
+    """The arm slave's cost: its tick in a tight loop (controller + world, EKF update), and
+    the loop timing of a real-time ``teleop run arm-contact`` (master, 1 kHz arm slave and
+    link processes) with a bare 1 kHz loop measured right after it as the baseline."""
+    from zenoh_teleop.slave.arm_task import bench_arm_tick
+
+    run = bench_loop(seconds, ["arm-contact"], baseline_hz=1000.0)
+    slave = run["per_node"].get("slave", {})
+    bare = run["baseline_bare_loop"]["overrun_frac"]
+    return {
+        "tick": bench_arm_tick(),
+        "teleop_run_arm_contact": run,
+        "slave_rate_hz": slave.get("rate_hz"),
+        "slave_overrun_frac": slave.get("overrun_frac"),
+        "slave_overrun_ratio_to_bare_loop": slave["overrun_frac"] / bare
+        if slave and bare > 0
+        else None,
+    }
+
+
+def run_benchmarks(
+    sim: bool = False,
+    transport: bool = False,
+    sweep: bool = False,
+    camera: bool = False,
+    arm: bool = False,
+    seconds: float = 20.0,
+) -> dict[str, Any]:
+    """Run the selected benchmarks (all when none is selected)."""
+    everything = not (sim or transport or sweep or camera or arm)
+    report: dict[str, Any] = {}
+    if sim or everything:
+        report["sim"] = bench_sim(seconds)
+    if transport or everything:
+        report["transport"] = bench_transport()
+        report["link"] = bench_link()
+        report["loop"] = bench_loop(seconds)
+    if camera or everything:
+        report["camera"] = bench_camera_node()
+    if arm or everything:
+        report["arm"] = bench_arm(min(seconds, 15.0))
+    if sweep or everything:
+        from zenoh_teleop.common.app.sweep import bench_sweep
+
+        report["sweep"] = bench_sweep()
+    return report

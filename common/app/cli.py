@@ -1,0 +1,461 @@
+"""The ``teleop`` command line. Parsing only: each command calls one function elsewhere.
+
+Errors a user can cause (bad config, unknown scenario, bad endpoint, port in use) print one
+line on stderr and exit with status 2; a run that finished but was unstable exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from zenoh_teleop.common.app.launcher import RunAborted
+from zenoh_teleop.common.config import ConfigError, list_scenarios, load_scenario
+from zenoh_teleop.common.transport.net import NetConfigError, NetError
+
+EXIT_OK, EXIT_UNSTABLE, EXIT_USAGE, EXIT_NO_NODE, EXIT_ABORTED = 0, 1, 2, 3, 4
+DEFAULT_SCENARIO = "paper-experiment"
+
+
+def _add_scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        help=f"shipped scenario name or path to a TOML file (default: {DEFAULT_SCENARIO})",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a config key with a TOML value, e.g. --set 'operator.f_op=[-5, 5, 10]'",
+    )
+    p.add_argument("--duration", type=float, default=None, help="simulated duration (s)")
+
+
+def _add_session_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sid", default="default", help="session id shared by master, slave, link")
+    p.add_argument("--out", type=Path, default=None, help="run folder (telemetry and reports)")
+    p.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode")
+    p.add_argument("--listen", action="append", default=[], help="Zenoh listen endpoint")
+    p.add_argument("--connect", action="append", default=[], help="Zenoh connect endpoint")
+    p.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config (our keys on top)")
+    p.add_argument(
+        "--multicast", action="store_true", help="enable multicast scouting (off by default)"
+    )
+
+
+def _net(args: argparse.Namespace, mode: str | None = None) -> Any:
+    from zenoh_teleop.common.transport.net import NetConfig
+
+    return NetConfig(
+        mode=mode or args.mode,
+        listen=tuple(args.listen),
+        connect=tuple(getattr(args, "connect", [])),
+        multicast_scouting=bool(getattr(args, "multicast", False)),
+        config_file=args.zenoh_config,
+    )
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="teleop", description="Bilateral teleoperation with visual motion observers over Zenoh"
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a scenario (default: real time, distributed over Zenoh)")
+    _add_scenario_args(run)
+    run.add_argument(
+        "--sim-time",
+        action="store_true",
+        help="one process, both nodes in lockstep on a simulated clock (fast, deterministic)",
+    )
+    run.add_argument(
+        "--out", type=Path, default=None, help="run folder (default runs/<name>-<time>)"
+    )
+    run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    for role in ("master", "slave"):
+        node = sub.add_parser(
+            role, help=f"run the {role} node alone (one host of a distributed run)"
+        )
+        _add_scenario_args(node)
+        _add_session_args(node)
+        node.add_argument(
+            "--direct",
+            action="store_true",
+            help="subscribe to the peer's own state key (a real network, no `teleop link`)",
+        )
+        node.add_argument(
+            "--peer-wait",
+            type=float,
+            default=60.0,
+            help="seconds to wait for the peer (default 60)",
+        )
+
+    link = sub.add_parser("link", help="the link emulator (Zenoh relay with netem delays)")
+    _add_scenario_args(link)
+    _add_session_args(link)
+    link.add_argument(
+        "--tcp",
+        action="append",
+        default=[],
+        metavar="LISTEN=TARGET",
+        help="instead of the relay, a TCP proxy host:port=host:port between two Zenoh sessions "
+        "(forward, client->target, gets the master->slave delay; connect the client side in "
+        "client mode with the proxy as its only endpoint)",
+    )
+    link.add_argument(
+        "--tcp-control",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="line-based control port on 127.0.0.1 for the TCP proxy: 'blackhole on', "
+        "'blackhole off', 'stats' (0 = any free port, printed at start)",
+    )
+
+    human = sub.add_parser(
+        "human", help="the scripted human tracker beside the slave arm ([human] of the scenario)"
+    )
+    _add_scenario_args(human)
+    _add_session_args(human)
+
+    engage = sub.add_parser(
+        "engage",
+        help="ask running nodes in hold to re-engage (through align); needed when "
+        "[safety] auto_reengage = false",
+    )
+    engage.add_argument(
+        "--run",
+        type=Path,
+        default=None,
+        help="run folder of a `teleop run` in progress (reads its session.json: sid, endpoints)",
+    )
+    engage.add_argument(
+        "--sid", default=None, help="session id (default: from --run, else 'default')"
+    )
+    engage.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode")
+    engage.add_argument("--connect", action="append", default=[], help="Zenoh connect endpoint")
+    engage.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config (e.g. secured)")
+    engage.add_argument("--role", choices=("slave", "master", "both"), default="both")
+    engage.add_argument(
+        "--timeout", type=float, default=5.0, help="seconds to wait for the nodes (default 5)"
+    )
+
+    router = sub.add_parser("router", help="a Zenoh router (there is no zenohd on PyPI)")
+    router.add_argument(
+        "--listen", action="append", default=[], help="endpoint, e.g. tcp/0.0.0.0:7447 (repeatable)"
+    )
+    router.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file")
+
+    from zenoh_teleop.common.app.sweep import add_sweep_arguments
+    from zenoh_teleop.common.transport.security import add_secure_setup_arguments
+
+    add_secure_setup_arguments(
+        sub.add_parser(
+            "secure-setup",
+            help="credentials, certificates and Zenoh configs for an authenticated, "
+            "access-controlled session (router + master/slave/link/observer)",
+        )
+    )
+
+    add_sweep_arguments(
+        sub.add_parser("sweep", help="parallel simulated-time parameter sweep (resumes)")
+    )
+
+    sub.add_parser("scenarios", help="list the shipped scenarios")
+
+    plot = sub.add_parser("plot", help="redraw a run's plots from its telemetry")
+    plot.add_argument("run_dir", type=Path)
+
+    export = sub.add_parser("export", help="export a run's telemetry to MCAP (opens in Foxglove)")
+    export.add_argument("run_dir", type=Path)
+    export.add_argument("--mcap", type=Path, default=None, help="output (default RUN_DIR/run.mcap)")
+
+    bench = sub.add_parser("bench", help="benchmarks; prints JSON")
+    bench.add_argument("--sim", action="store_true", help="simulated-time speed of paper-contact")
+    bench.add_argument(
+        "--transport",
+        action="store_true",
+        help="state-path latency vs bare Zenoh, link delay accuracy, loop timing of teleop run",
+    )
+    bench.add_argument(
+        "--sweep", action="store_true", help="sweep throughput (4 x 10 points of 30 s, all cores)"
+    )
+    bench.add_argument(
+        "--camera",
+        action="store_true",
+        help="render/detect time per frame; teleop run loop timing with rendered vs analytic",
+    )
+    bench.add_argument(
+        "--arm",
+        action="store_true",
+        help="the arm slave's tick and EKF cost; teleop run arm-contact loop timing at 1 kHz",
+    )
+    bench.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
+    return parser
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario, args.overrides, args.duration)
+    from zenoh_teleop.common.record.run_folder import default_run_dir
+
+    out = args.out if args.out is not None else default_run_dir(scenario.name)
+    if args.sim_time:
+        from zenoh_teleop.common.app.run_simtime import run_simtime
+
+        summary = run_simtime(scenario, out, show_progress=not args.quiet, plots=not args.no_plots)
+    else:
+        from zenoh_teleop.common.app.launcher import run_distributed
+
+        summary = run_distributed(
+            scenario, out, show_progress=not args.quiet, plots=not args.no_plots
+        )
+    for warning in summary.get("warnings") or []:
+        print(f"teleop: warning: {warning}", file=sys.stderr)
+    print(f"run folder: {out}")
+    if not summary["stable"]:
+        print(f"UNSTABLE: {summary.get('instability', '')}", file=sys.stderr)
+        return EXIT_UNSTABLE
+    return EXIT_OK
+
+
+def _cmd_node(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.app.roles import build_role
+    from zenoh_teleop.common.runtime.realtime import NodeProcessOptions, StopFlag, run_node_process
+
+    scenario = load_scenario(args.scenario, args.overrides, args.duration)
+    out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.sid}"
+    stop = StopFlag()
+    stop.install()
+    opts = NodeProcessOptions(
+        role=args.command,
+        sid=args.sid,
+        out_dir=out,
+        net=_net(args),
+        via_link=not args.direct,
+        peer_wait_s=args.peer_wait,
+    )
+    status = run_node_process(scenario, opts, build_role, stop)
+    if status == 3:
+        print(
+            f"teleop {args.command}: the peer never appeared (see {out}/telemetry)", file=sys.stderr
+        )
+    return status
+
+
+def _cmd_link(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.runtime.realtime import StopFlag
+    from zenoh_teleop.netem.link_spec import link_specs
+
+    scenario = load_scenario(args.scenario, args.overrides, args.duration)
+    out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.sid}"
+    stop = StopFlag()
+    stop.install()
+    specs = link_specs(scenario)
+    if args.tcp:
+        from zenoh_teleop.netem.tcp_proxy import parse_route, run_tcp_proxy
+
+        routes = [parse_route(r) for r in args.tcp]
+
+        def ready(proxies: Any, control: Any) -> None:
+            ports = ", ".join(str(p.bound_port) for p in proxies)
+            where = f", control port {control.bound_port}" if control is not None else ""
+            print(f"teleop link: TCP proxy listening on {ports}{where}", flush=True)
+
+        run_tcp_proxy(
+            routes,
+            specs["m2s"],
+            specs["s2m"],
+            scenario.run.seed,
+            stop,
+            control_port=args.tcp_control,
+            on_ready=ready,
+        )
+        return EXIT_OK
+    from zenoh_teleop.common.runtime.realtime import tune_for_real_time
+    from zenoh_teleop.common.transport.net import open_session
+    from zenoh_teleop.netem.relay import run_link_process
+
+    tune_for_real_time()
+    round_trip = scenario.link.m2s_delay_s + scenario.link.s2m_delay_s
+    session = open_session(_net(args), round_trip)
+    try:
+        return run_link_process(
+            session, args.sid, specs, scenario.run.seed, out / "telemetry" / "link.json", stop
+        )
+    finally:
+        session.close()
+
+
+def _cmd_human(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.runtime.human_process import run_human_process
+    from zenoh_teleop.common.runtime.realtime import StopFlag
+    from zenoh_teleop.common.transport.net import open_session
+
+    scenario = load_scenario(args.scenario, args.overrides, args.duration)
+    out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.sid}"
+    stop = StopFlag()
+    stop.install()
+    session = open_session(_net(args))
+    try:
+        return run_human_process(
+            scenario, session, args.sid, out / "telemetry" / "human.json", stop
+        )
+    finally:
+        session.close()
+
+
+def _cmd_engage(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.transport.commands import encode_command
+    from zenoh_teleop.common.transport.net import command_key, open_session, put_when_matched
+
+    sid, connect = args.sid, list(args.connect)
+    if args.run is not None:
+        info = _read_session_file(args.run)
+        sid = sid or info["sid"]
+        connect = connect or list(info["endpoints"].values())
+    args.connect, args.listen = connect, []
+    roles = ("master", "slave") if args.role == "both" else (args.role,)
+    with open_session(_net(args)) as session:
+        missing = [
+            role
+            for role in roles
+            if not put_when_matched(
+                session, command_key(sid or "default", role), encode_command("engage"), args.timeout
+            )
+        ]
+    if missing:
+        print(
+            f"teleop engage: no {' or '.join(missing)} node of session {sid or 'default'!r} "
+            f"listened within {args.timeout} s (check --sid and --connect)",
+            file=sys.stderr,
+        )
+        return EXIT_NO_NODE
+    print(f"teleop engage: sent to {', '.join(roles)}")
+    return EXIT_OK
+
+
+def _read_session_file(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / "session.json"
+    try:
+        info = json.loads(path.read_text())
+        if isinstance(info["sid"], str) and isinstance(info["endpoints"], dict):
+            return dict(info)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"--run: cannot read {path}: {exc}") from exc
+    raise ConfigError(f"--run: {path} has no sid/endpoints")
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.runtime.realtime import StopFlag
+    from zenoh_teleop.common.transport.net import NetConfig, open_session
+
+    # with a config file and no --listen, the file's endpoints stand
+    default_listen = [] if args.zenoh_config else ["tcp/0.0.0.0:7447"]
+    net = NetConfig(
+        mode="router",
+        listen=tuple(args.listen or default_listen),
+        config_file=args.zenoh_config,
+    )
+    stop = StopFlag()
+    stop.install()
+    session = open_session(net)
+    where = ", ".join(net.listen) or f"the endpoints of {args.zenoh_config}"
+    print(f"teleop router: listening on {where} (Ctrl-C to stop)", flush=True)
+    try:
+        stop.wait()
+    finally:
+        session.close()
+    return EXIT_OK
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.record.telemetry import export_mcap
+
+    logs = {path.stem: path for path in sorted((args.run_dir / "telemetry").glob("*.msgpack"))}
+    if not logs:
+        print(f"teleop export: no telemetry/*.msgpack in {args.run_dir}", file=sys.stderr)
+        return EXIT_USAGE
+    out = args.mcap if args.mcap is not None else args.run_dir / "run.mcap"
+    export_mcap(logs, out)
+    print(out)
+    return EXIT_OK
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.app.bench import run_benchmarks
+
+    report = run_benchmarks(
+        sim=args.sim,
+        transport=args.transport,
+        sweep=args.sweep,
+        camera=args.camera,
+        arm=args.arm,
+        seconds=args.seconds,
+    )
+    print(json.dumps(report, indent=2))
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            return _cmd_run(args)
+        if args.command in ("master", "slave"):
+            return _cmd_node(args)
+        if args.command == "link":
+            return _cmd_link(args)
+        if args.command == "router":
+            return _cmd_router(args)
+        if args.command == "engage":
+            return _cmd_engage(args)
+        if args.command == "human":
+            return _cmd_human(args)
+        if args.command == "scenarios":
+            for name in list_scenarios():
+                print(name)
+            return EXIT_OK
+        if args.command == "plot":
+            from zenoh_teleop.common.record.plots import plot_run
+
+            for path in plot_run(args.run_dir):
+                print(path)
+            return EXIT_OK
+        if args.command == "bench":
+            return _cmd_bench(args)
+        if args.command == "export":
+            return _cmd_export(args)
+        if args.command == "secure-setup":
+            from zenoh_teleop.common.transport.security import run_secure_setup_command
+
+            return run_secure_setup_command(args)
+        if args.command == "sweep":
+            from zenoh_teleop.common.app.sweep import run_sweep_command
+
+            return run_sweep_command(args)
+    except ConfigError as exc:
+        print(f"teleop: config error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (NetError, NetConfigError) as exc:
+        print(f"teleop: network error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except RunAborted as exc:
+        print(f"teleop: run aborted: {exc}", file=sys.stderr)
+        return EXIT_ABORTED
+    except KeyboardInterrupt:
+        print("teleop: interrupted", file=sys.stderr)
+        return 130
+    raise AssertionError(args.command)  # argparse guarantees a known command
+
+
+if __name__ == "__main__":
+    sys.exit(main())

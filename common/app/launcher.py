@@ -1,0 +1,370 @@
+"""``teleop run``: master, slave and link as separate OS processes over Zenoh on loopback.
+
+The launcher picks free loopback ports and starts the three processes (``teleop master``,
+``teleop slave``, ``teleop link``) in peer mode with explicit endpoints, a full mesh, no
+router and no multicast: master listens; slave listens and connects to master; link listens
+and connects to both; the launcher's own session connects to all three. It waits for their
+liveliness tokens, shows a progress line from their low-rate status messages, and when the
+nodes finish it stops the link, merges every process's telemetry and report into one
+``summary.json`` and draws the plots.
+
+If a child dies, the others are stopped, the summary records which one and why
+(``aborted``), and :class:`RunAborted` is raised. Ctrl-C stops all children cleanly.
+Each child has its own session (process group) and its output in ``logs/<role>.log``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import zenoh
+from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.record.progress import ProgressBar
+from zenoh_teleop.common.record.run_folder import prepare_run_dir, write_summary
+from zenoh_teleop.common.record.summary import build_summary
+from zenoh_teleop.common.record.telemetry import TelemetryLog, read_telemetry
+from zenoh_teleop.common.runtime.realtime import status_key
+from zenoh_teleop.common.transport.net import (
+    LivelinessWatch,
+    NetConfig,
+    free_tcp_port,
+    open_session,
+)
+
+ROLES = ("master", "slave", "link")
+HELPERS = ("link", "human")  # processes that must outlive the nodes: their exit aborts a run
+
+
+def teleop_command() -> list[str]:
+    """The argv prefix that runs ``teleop`` in a child process of this interpreter.
+
+    ``-P`` keeps the child's current folder off ``sys.path``, so a folder holding packages of
+    its own (a ``common/`` or a ``zenoh_teleop/``) cannot shadow the installed ones.
+    """
+    return [sys.executable, "-P", "-m", "zenoh_teleop.common.app.cli"]
+
+
+def roles_of(scenario: Scenario) -> tuple[str, ...]:
+    """The processes a run starts: the nodes, the link, and the human tracker if scripted."""
+    return (*ROLES, "human") if scenario.human.source == "scripted" else ROLES
+
+
+STARTUP_TIMEOUT_S = 60.0
+STOP_TIMEOUT_S = 10.0
+
+
+class RunAborted(RuntimeError):
+    """A distributed run ended early; the message says which process and why."""
+
+    def __init__(self, message: str, summary: dict[str, Any]) -> None:
+        super().__init__(message)
+        self.summary = summary
+
+
+class _Statuses:
+    """Latest JSON status per role, fed by a Zenoh subscriber (callback thread)."""
+
+    def __init__(self, session: zenoh.Session, sid: str) -> None:
+        self._lock = threading.Lock()
+        self.latest: dict[str, dict[str, Any]] = {}
+        self._sub = session.declare_subscriber(status_key(sid, "*"), self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            data = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        if isinstance(data, dict) and isinstance(data.get("role"), str):
+            with self._lock:
+                self.latest[data["role"]] = data
+
+    def snapshot(self) -> dict[str, dict[str, Any]]:
+        with self._lock:
+            return dict(self.latest)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def _child_commands(
+    config_path: Path, out: Path, sid: str, ports: dict[str, int]
+) -> dict[str, list[str]]:
+    """The command of every process in ``ports`` (each listens on its own port)."""
+
+    def ep(role: str) -> str:
+        return f"tcp/127.0.0.1:{ports[role]}"
+
+    base = teleop_command()
+    common_args = [str(config_path), "--sid", sid, "--out", str(out)]
+    commands = {
+        "master": [*base, "master", *common_args, "--listen", ep("master")],
+        "slave": [*base, "slave", *common_args, "--listen", ep("slave"), "--connect", ep("master")],
+        "link": [
+            *base,
+            "link",
+            *common_args,
+            "--listen",
+            ep("link"),
+            "--connect",
+            ep("master"),
+            "--connect",
+            ep("slave"),
+        ],
+    }
+    if "human" in ports:
+        commands["human"] = [
+            *base, "human", *common_args, "--listen", ep("human"), "--connect", ep("slave")
+        ]  # fmt: skip
+    return commands
+
+
+def _start(cmd: list[str], log: IO[bytes]) -> subprocess.Popen[bytes]:
+    # one BLAS thread: the nodes' small matrices gain nothing from more, and spare threads
+    # spinning on 2 shared cores cost the 500-1000 Hz loops their deadlines
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    return subprocess.Popen(
+        cmd,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+        env=env,
+    )
+
+
+def _stop(procs: dict[str, subprocess.Popen[bytes]], roles: tuple[str, ...]) -> None:
+    """SIGTERM the given children's process groups, then SIGKILL whatever is left."""
+    for role in roles:
+        p = procs.get(role)
+        if p is not None and p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+    deadline = time.monotonic() + STOP_TIMEOUT_S
+    for role in roles:
+        p = procs.get(role)
+        if p is None:
+            continue
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def _tail(path: Path, lines: int = 3) -> str:
+    try:
+        text = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        text = []
+    return " | ".join(text[-lines:]) or "(its log is empty)"
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        data: dict[str, Any] = json.loads(path.read_text())
+        return data
+    except (OSError, ValueError):
+        return {}
+
+
+def _status_line(statuses: dict[str, dict[str, Any]]) -> str:
+    m, s = statuses.get("master", {}), statuses.get("slave", {})
+    parts = []
+    if "t" in m:
+        parts.append(f"t={m['t']:6.1f} s")
+    d_m2s, d_s2m = s.get("peer_delay_ms"), m.get("peer_delay_ms")
+    if d_m2s is not None and d_s2m is not None:
+        parts.append(f"delay m2s {d_m2s:4.0f} ms s2m {d_s2m:4.0f} ms")
+    if "p_co" in m and "p_co" in s:
+        err = sum((a - b) ** 2 for a, b in zip(m["p_co"], s["p_co"], strict=True)) ** 0.5
+        parts.append(f"|p_m - p_s| {100 * err:5.1f} cm")
+    return "  ".join(parts)
+
+
+def run_distributed(
+    scenario: Scenario, out: Path, show_progress: bool = True, plots: bool = True
+) -> dict[str, Any]:
+    """Run a scenario in real time as three processes; returns the merged summary."""
+    prepare_run_dir(out, scenario)
+    (out / "logs").mkdir(exist_ok=True)
+    sid = f"run{secrets.token_hex(4)}"
+    roles = roles_of(scenario)
+    ports = {role: free_tcp_port() for role in roles}
+    commands = _child_commands(out / "config.toml", out, sid, ports)
+    # what `teleop engage --run OUT` (or any other tool) needs to join the session
+    endpoints = {role: f"tcp/127.0.0.1:{port}" for role, port in ports.items()}
+    (out / "session.json").write_text(json.dumps({"sid": sid, "endpoints": endpoints}) + "\n")
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    exit_codes: dict[str, int | None] = {}
+    aborted = ""
+    bar = ProgressBar(f"{scenario.name} (real time)") if show_progress else None
+    net = NetConfig(connect=tuple(f"tcp/127.0.0.1:{p}" for p in ports.values()))
+    session = open_session(net, scenario.link.m2s_delay_s + scenario.link.s2m_delay_s)
+    watch = LivelinessWatch(session, sid)
+    statuses = _Statuses(session, sid)
+    try:
+        for role in roles:
+            with open(out / "logs" / f"{role}.log", "wb") as log:
+                procs[role] = _start(commands[role], log)
+        aborted = _supervise(scenario, out, procs, watch, statuses, bar)
+    except KeyboardInterrupt:
+        aborted = "interrupted by the user (Ctrl-C)"
+    finally:
+        _stop(procs, roles)
+        exit_codes = {role: p.returncode for role, p in procs.items()}
+        if bar is not None:
+            bar.close()
+        statuses.close()
+        watch.close()
+        session.close()
+    summary = merge_summary(scenario, out, exit_codes, aborted)
+    write_summary(out, summary)
+    if plots and summary.get("has_telemetry"):
+        from zenoh_teleop.common.record.plots import plot_run
+
+        plot_run(out)
+    if aborted:
+        raise RunAborted(aborted, summary)
+    return summary
+
+
+def _supervise(
+    scenario: Scenario,
+    out: Path,
+    procs: dict[str, subprocess.Popen[bytes]],
+    watch: LivelinessWatch,
+    statuses: _Statuses,
+    bar: ProgressBar | None,
+) -> str:
+    """Wait for readiness, then for the nodes to finish; returns why the run aborted, or ''."""
+    started = time.monotonic()
+    ready = False
+    while True:
+        for role, p in procs.items():
+            rc = p.poll()
+            if rc is None:
+                continue
+            if role in HELPERS or rc != 0 or not ready:
+                return (
+                    f"{role} process died (exit code {rc}) — see {out / 'logs' / (role + '.log')}: "
+                    f"{_tail(out / 'logs' / (role + '.log'))}"
+                )
+        if not ready:
+            ready = watch.wait_for(procs, 0.2)
+            if not ready and time.monotonic() - started > STARTUP_TIMEOUT_S:
+                missing = ", ".join(sorted(set(procs) - watch.alive()))
+                return f"processes not ready after {STARTUP_TIMEOUT_S:.0f} s: {missing}"
+            continue
+        if procs["master"].poll() is not None and procs["slave"].poll() is not None:
+            if bar is not None:
+                total = scenario.run.duration_s
+                bar.update(total, total, _status_line(statuses.snapshot()))
+            return ""
+        if bar is not None:
+            snap = statuses.snapshot()
+            t = snap.get("master", {}).get("t", 0.0)
+            bar.update(t, scenario.run.duration_s, _status_line(snap))
+        # a node that finishes early (unstable) ends the run: do not wait for the other
+        for role in ("master", "slave"):
+            rc = procs[role].poll()
+            if rc is not None:
+                other = "slave" if role == "master" else "master"
+                _wait_or_stop(procs[other], 5.0)
+        time.sleep(0.2)  # UI refresh period of the progress line
+
+
+def _wait_or_stop(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=STOP_TIMEOUT_S)
+
+
+def _load_log(path: Path) -> TelemetryLog | None:
+    if not path.exists():
+        return None
+    log = read_telemetry(path)
+    if "t" not in log.columns or len(log.columns["t"]) < 2:
+        return None
+    return log
+
+
+def merge_summary(
+    scenario: Scenario, out: Path, exit_codes: dict[str, int | None], aborted: str
+) -> dict[str, Any]:
+    """One summary from the nodes' telemetry and reports and the link's report."""
+    tele = out / "telemetry"
+    reports = {role: _read_json(tele / f"{role}.json") for role in roles_of(scenario)}
+    logs = {role: _load_log(tele / f"{role}.msgpack") for role in ("master", "slave")}
+    processes = {
+        role: {"exit_code": exit_codes.get(role), "exit": reports[role].get("exit", "no report")}
+        for role in reports
+    }
+    node_stable = all(reports[r].get("stable", True) for r in ("master", "slave"))
+    instability = "; ".join(
+        f"{r}: {reports[r]['instability']}"
+        for r in ("master", "slave")
+        if reports[r].get("instability")
+    )
+    link_summary: dict[str, Any] = {}
+    for direction, receiver, sender in (("m2s", "slave", "master"), ("s2m", "master", "slave")):
+        counters = reports["link"].get(direction, {}).get("counters", {})
+        link_summary[direction] = {
+            "sent": reports[sender].get("counters", {}).get("sent"),
+            "delivered": counters.get("delivered"),
+            "dropped": reports["link"].get(direction, {}).get("dropped"),
+            "received": reports[receiver].get("counters", {}).get("received"),
+            "delay_ms": reports[receiver].get("peer_delay_ms", {}),
+            "relay_timing_error_ms": reports["link"].get(direction, {}).get("timing_error_ms"),
+        }
+    loop = {r: reports[r].get("loop", {}) for r in ("master", "slave")}
+    rejected = {r: reports[r].get("rejected_total", 0) for r in ("master", "slave")}
+    extra = {
+        "processes": processes,
+        "aborted": aborted or None,
+        "rejections": {r: reports[r].get("rejections", {}) for r in ("master", "slave")},
+        "has_telemetry": all(log is not None for log in logs.values()),
+        "warnings": sorted(
+            {w for r in ("master", "slave") for w in reports[r].get("warnings", [])}
+        ),
+        "link_losses": {r: reports[r].get("link_losses") for r in ("master", "slave")},
+        "sid": reports["master"].get("sid"),
+    }
+    master_log, slave_log = logs["master"], logs["slave"]
+    if master_log is None or slave_log is None:
+        return {
+            "summary_version": 1,
+            "scenario": scenario.name,
+            "runtime": "realtime",
+            "stable": False,
+            "instability": instability or "no telemetry",
+            "link": link_summary,
+            "loop": loop,
+            "rejected_messages": rejected,
+            **extra,
+        }
+    return build_summary(
+        scenario,
+        "realtime",
+        {"master": master_log, "slave": slave_log},
+        stable=node_stable and not aborted,
+        instability=instability,
+        link=link_summary,
+        loop=loop,
+        rejected=rejected,
+        extra=extra,
+        time_key="wall",
+    )

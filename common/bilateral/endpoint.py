@@ -1,0 +1,199 @@
+"""The bilateral side of a node, whatever its robot: peer states in, coupling wrench, state out.
+
+Both node kinds (the quadrotor of paper A in :mod:`common.node.teleop_node`, the arm of paper B in
+:mod:`slave.arm_node`) see their robot in the channel coordinates of :mod:`common.bilateral.control`
+(a :class:`RobotState` of ``p_co, ζ_co`` and body velocity ``v, ω``) and share everything that
+couples them to the peer:
+
+* :meth:`CouplingEndpoint.deliver`: validate a received payload (``common.bilateral.messages``),
+keep the
+  newest peer state and hand it to the coupling laws;
+* :meth:`CouplingEndpoint.control`: the supervised, limited control wrench of one period:
+  ``α · coupling + (1 - α) · hold`` with α from the engaged/hold/align supervisor
+  (``zenoh_teleop.common.bilateral.safety``), then the force/torque/speed limits;
+* :meth:`CouplingEndpoint.message`: this side's encoded state for the period;
+* :meth:`CouplingEndpoint.check_stability`: the divergence and energy-growth monitor.
+
+The runtimes set ``peer_alive`` (liveliness) and ``incarnation`` (process start); the node reads
+``mode``/``alpha`` for its telemetry. No clocks of its own: the wall clock is injected.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from zenoh_teleop.common.bilateral.control import BilateralController, RobotState, damping_warnings
+from zenoh_teleop.common.bilateral.messages import StateDecoder, StateMessage, encode
+from zenoh_teleop.common.bilateral.models import Wrench
+from zenoh_teleop.common.bilateral.safety import CouplingSupervisor, Limits, default_peer_timeout_s
+from zenoh_teleop.common.bilateral.stability import StabilityMonitor, Verdict
+from zenoh_teleop.common.config import Scenario
+
+
+@dataclass
+class EndpointCounters:
+    sent: int = 0
+    received: int = 0
+
+
+class CouplingEndpoint:
+    """One side's coupling to its peer (``role`` is ``"master"`` or ``"slave"``).
+
+    ``mass_kg``/``inertia`` are what the coupling laws assume for this robot (N s²/m and
+    kg m² per axis; the arm passes its impedance's virtual mass and inertia); ``rate_hz`` is
+    this side's control rate, from which the default watchdog timeout is derived.
+    """
+
+    def __init__(
+        self,
+        role: str,
+        sid: str,
+        scenario: Scenario,
+        mass_kg: float,
+        inertia: tuple[float, float, float],
+        rate_hz: float,
+        wall_clock: Callable[[], float],
+        initial: RobotState,
+    ) -> None:
+        if role not in ("master", "slave"):
+            raise ValueError(f"role={role!r}: must be 'master' or 'slave'")
+        self.role = role
+        self.peer_role = "slave" if role == "master" else "master"
+        self.sid = sid
+        self._wall = wall_clock
+        self._mass_kg, self._inertia = mass_kg, inertia
+        link, safety = scenario.link, scenario.safety
+        round_trip = link.m2s_delay_s + link.s2m_delay_s
+        self.controller = BilateralController(scenario.control, role, mass_kg, inertia, round_trip)
+        self.warnings = damping_warnings(scenario.control, mass_kg, round_trip)
+        self.decoder = StateDecoder(sid=sid, role=self.peer_role)
+        self.stability = StabilityMonitor(scenario.stability)
+        timeout = safety.peer_timeout_s or default_peer_timeout_s(
+            rate_hz, max(link.m2s_delay_s, link.s2m_delay_s)
+        )
+        self.supervisor = CouplingSupervisor(
+            timeout, safety.fade_s, safety.ramp_s, safety.auto_reengage
+        )
+        self.limits = Limits(
+            safety.max_force_n,
+            safety.max_torque_nm,
+            safety.max_speed_mps,
+            safety.max_angular_speed_radps,
+        )
+        self._hold_damping = np.array(safety.hold_damping)
+        self._hold_stiffness = np.array(safety.hold_stiffness) if role == "slave" else None
+        self.counters = EndpointCounters()
+        self.peer: StateMessage | None = None
+        self.peer_received_wall_s = math.nan
+        self.peer_alive = True  # the real-time runtime clears it when the peer's token goes
+        # which process start this is, in every message; the real-time runtime sets a random
+        # one per process (see zenoh_teleop.common.bilateral.messages), simulated time keeps 1
+        self.incarnation = 1
+        self.limited = False
+        self.last_control = Wrench(np.zeros(3), np.zeros(3))
+        self._seq = 0
+        self._hold_pose = (initial.p_co.copy(), initial.zeta_co.copy())
+
+    @property
+    def verdict(self) -> Verdict:
+        return self.stability.verdict
+
+    def deliver(self, payload: object, recv_wall_s: float) -> StateMessage | None:
+        """Validate a payload; the accepted message becomes the newest peer state (else None)."""
+        msg = self.decoder.decode(payload, recv_wall_s)
+        if msg is None:
+            return None
+        self.counters.received += 1
+        self.peer = msg
+        self.peer_received_wall_s = recv_wall_s
+        self.controller.receive(RobotState(msg.p, msg.zeta, msg.vel, msg.omega), msg.extra, msg.t)
+        return msg
+
+    def forget_peer(self) -> None:
+        """Drop the peer's last state and its freshness (a new peer process starts)."""
+        self.peer = None
+        self.peer_received_wall_s = math.nan
+
+    def peer_state(self) -> RobotState | None:
+        m = self.peer
+        return None if m is None else RobotState(m.p, m.zeta, m.vel, m.omega)
+
+    def control(self, own: RobotState, dt_s: float) -> Wrench:
+        """Coupling blended with the hold controller by the supervisor's α, then limited.
+
+        In ``hold`` the slave holds the pose it had on entering hold with a spring-damper and
+        the master is only damped; ``align`` ramps between them. Channel coordinates (N, N m).
+        """
+        previous = self.supervisor.mode
+        alpha = self.supervisor.update(
+            self._wall(), self.peer_received_wall_s, self.peer_alive, dt_s
+        )
+        if self.supervisor.mode == "hold" and previous != "hold":
+            self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
+        coupling = self.controller.wrench(own, dt_s)
+        hold_f, hold_tau = -self._hold_damping * own.v, -self._hold_damping * own.omega
+        if self._hold_stiffness is not None:
+            p_hold, zeta_hold = self._hold_pose
+            hold_f = hold_f + self._hold_stiffness * (own.p_co - p_hold)
+            hold_tau = hold_tau + self._hold_stiffness * (own.zeta_co - zeta_hold)
+        force = alpha * coupling.force + (1.0 - alpha) * hold_f
+        torque = alpha * coupling.torque + (1.0 - alpha) * hold_tau
+        force, torque, self.limited = self.limits.apply(force, torque, own.v, own.omega)
+        self.last_control = Wrench(force, torque)
+        return self.last_control
+
+    def message(self, t_s: float, own: RobotState, external: Wrench) -> bytes:
+        """This side's encoded state for the period (``external``: what acts on the robot)."""
+        msg = StateMessage(
+            sid=self.sid,
+            role=self.role,
+            seq=self._seq,
+            t=self._wall(),
+            ts=t_s,
+            p=own.p_co,
+            zeta=own.zeta_co,
+            vel=own.v,
+            omega=own.omega,
+            f=external.force,
+            tau=external.torque,
+            mode=self.supervisor.mode,
+            extra=self.controller.outgoing(),
+            inc=self.incarnation,
+        )
+        self._seq += 1
+        self.counters.sent += 1
+        return encode(msg)
+
+    def check_stability(self, t_s: float, own: RobotState) -> None:
+        """Feed the monitor: kinetic energy of this robot, its speed, the master-slave gap."""
+        v, w, inertia = own.v, own.omega, self._inertia
+        speed2 = float(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        spin = float(inertia[0] * w[0] * w[0] + inertia[1] * w[1] * w[1] + inertia[2] * w[2] * w[2])
+        kinetic = 0.5 * self._mass_kg * speed2 + 0.5 * spin
+        gap = 0.0
+        peer = self.peer
+        if peer is not None:
+            d = own.p_co - peer.p
+            gap = math.sqrt(float(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
+        self.stability.update(t_s, kinetic, math.sqrt(speed2), gap)
+
+    def telemetry_columns(self, own: RobotState) -> dict[str, object]:
+        """The coupling's columns of a telemetry row (shared by every node kind)."""
+        peer = self.peer
+        nan3 = [math.nan] * 3
+        return {
+            "v": own.v.tolist(),
+            "omega": own.omega.tolist(),
+            "f_ctrl": self.last_control.force.tolist(),
+            "tau_ctrl": self.last_control.torque.tolist(),
+            "peer_p_co": peer.p.tolist() if peer is not None else nan3,
+            "peer_zeta_co": peer.zeta.tolist() if peer is not None else nan3,
+            "peer_delay_s": (self.peer_received_wall_s - peer.t) if peer is not None else math.nan,
+            "mode": self.supervisor.mode,
+            "alpha": self.supervisor.alpha,
+            **{f"energy_{ch}": e for ch, e in self.controller.port_energy_j().items()},
+            "limited": int(self.limited),
+        }

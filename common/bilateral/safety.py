@@ -1,0 +1,139 @@
+"""Link supervision and limits for one node: engaged / hold / align, and wrench/speed limits.
+
+Pure state machines; the node feeds them the time, whether fresh peer state arrived and
+whether the peer is alive, and applies what they return.
+
+Modes (in every state message and telemetry row):
+
+* ``engaged``: coupling gain α = 1.
+* ``hold``: the peer's state went stale (no accepted message for ``peer_timeout_s``) or the
+  peer died (liveliness token gone). α fades linearly to 0 over ``fade_s``; the node holds
+  its pose with a spring-damper that fades in as (1 - α).
+* ``align``: fresh state is back (automatically, or on an explicit request when
+  ``auto_reengage`` is off). α ramps from 0 to 1 over ``ramp_s`` (no force jump), then
+  ``engaged``. Losing the peer again during ``align`` returns to ``hold`` from the current α.
+
+The default ``peer_timeout_s`` is derived from the link: ten sender periods plus half the
+larger one-way delay plus 0.25 s (0.71 s at 500 Hz with 0.54/0.88 s), so a constant delay
+never trips it, jitter of tens of ms does not, nor do the 0.3-0.55 s stalls these shared VMs
+show now and then (a 0.30 s timeout did), while a frozen or partitioned peer does within
+a second. Before the first message the node is in ``align`` with α = 0.
+
+Units: seconds, N, N m, m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from zenoh_teleop.common.math.geometry import Array
+
+MODES = ("engaged", "hold", "align")
+
+
+def default_peer_timeout_s(sender_rate_hz: float, max_one_way_delay_s: float) -> float:
+    """The watchdog timeout used when none is configured (see the module docstring)."""
+    return 10.0 / sender_rate_hz + 0.5 * max_one_way_delay_s + 0.25
+
+
+class CouplingSupervisor:
+    """The engaged/hold/align state machine and the coupling gain α it implies."""
+
+    def __init__(
+        self, peer_timeout_s: float, fade_s: float, ramp_s: float, auto_reengage: bool = True
+    ) -> None:
+        self.peer_timeout_s = peer_timeout_s
+        self.fade_s = fade_s
+        self.ramp_s = ramp_s
+        self.auto_reengage = auto_reengage
+        self.mode = "align"
+        self.alpha = 0.0
+        self.losses = 0
+        self.last_change_s = 0.0
+        self._reengage_requested = False
+
+    def request_engage(self) -> None:
+        """The operator asks to re-engage from ``hold`` (needed when ``auto_reengage`` is off).
+
+        Ignored in other modes, so a stale request cannot re-engage a later loss."""
+        if self.mode == "hold":
+            self._reengage_requested = True
+
+    def update(self, t_s: float, last_fresh_s: float, peer_alive: bool, dt_s: float) -> float:
+        """Advance by ``dt_s`` at time ``t_s``; ``last_fresh_s`` is when fresh peer state last
+        arrived (NaN if never). Returns α in [0, 1]."""
+        fresh = (
+            peer_alive and math.isfinite(last_fresh_s) and t_s - last_fresh_s <= self.peer_timeout_s
+        )
+        if self.mode == "engaged" and not fresh:
+            self._lose(t_s)
+        elif self.mode == "align":
+            if fresh:
+                self.alpha = min(1.0, self.alpha + dt_s / self.ramp_s)
+                if self.alpha >= 1.0:
+                    self._enter("engaged", t_s)
+            elif self.alpha > 0.0:  # lost during the ramp (at α = 0 it is still waiting)
+                self._lose(t_s)
+        elif self.mode == "hold":
+            self.alpha = max(0.0, self.alpha - dt_s / self.fade_s)
+            if fresh and (self.auto_reengage or self._reengage_requested):
+                self._reengage_requested = False
+                self._enter("align", t_s)
+        return self.alpha
+
+    def _lose(self, t_s: float) -> None:
+        self.losses += 1
+        self._enter("hold", t_s)
+
+    def _enter(self, mode: str, t_s: float) -> None:
+        self.mode = mode
+        self.last_change_s = t_s
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Maxima always enforced on this side's commanded wrench and speed."""
+
+    max_force_n: float
+    max_torque_nm: float
+    max_speed_mps: float
+    max_angular_speed_radps: float
+    brake_gain: float = 50.0  # N per (m/s) beyond the speed limit (and N m per rad/s)
+
+    def apply(
+        self, force: Array, torque: Array, v: Array, omega: Array
+    ) -> tuple[Array, Array, bool]:
+        """Saturated wrench (norms), with braking beyond the speed limits; True if limited."""
+        limited = False
+        force = np.array(force, dtype=float)
+        torque = np.array(torque, dtype=float)
+        force, hit = _brake(force, v, self.max_speed_mps, self.brake_gain)
+        limited |= hit
+        torque, hit = _brake(torque, omega, self.max_angular_speed_radps, self.brake_gain)
+        limited |= hit
+        force, hit = _saturate(force, self.max_force_n)
+        limited |= hit
+        torque, hit = _saturate(torque, self.max_torque_nm)
+        limited |= hit
+        return force, torque, limited
+
+
+def _saturate(x: Array, limit: float) -> tuple[Array, bool]:
+    n = float(np.linalg.norm(x))
+    if n <= limit:
+        return x, False
+    return x * (limit / n), True
+
+
+def _brake(wrench: Array, velocity: Array, max_speed: float, gain: float) -> tuple[Array, bool]:
+    """Beyond ``max_speed``, drop any push along the motion and add a braking term."""
+    speed = float(np.linalg.norm(velocity))
+    if speed <= max_speed:
+        return wrench, False
+    direction = np.asarray(velocity, dtype=float) / speed
+    along = float(wrench @ direction)
+    if along > 0.0:
+        wrench = wrench - along * direction
+    return wrench - gain * (speed - max_speed) * direction, True

@@ -1,0 +1,429 @@
+"""One teleoperation node (master or slave): a control period in :meth:`TeleopNode.tick`.
+
+The node wires a PyBullet world, a feature source, a visual motion observer, a bilateral
+controller and the model of what touches its robot (the operator on the master, the
+environment on the slave). It knows nothing about how messages travel: the runtime calls
+:meth:`deliver` with the bytes that arrived and sends the bytes :meth:`tick` returns. The
+same node therefore runs in the real-time distributed runtime and in the lockstep
+simulated-time runtime.
+
+Per tick (period ``dt = 1/control_hz``): take a frame if one is due and correct the
+observer; read the camera's body velocity (odometry); compute the control wrench from the
+estimate and the newest peer state; add the external wrench; step the physics
+``physics_hz/control_hz`` times; propagate the observer; return the state message.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from zenoh_teleop.common.bilateral.control import RobotState
+from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
+from zenoh_teleop.common.bilateral.messages import StateDecoder, StateMessage
+from zenoh_teleop.common.bilateral.models import Wrench
+from zenoh_teleop.common.bilateral.safety import CouplingSupervisor
+from zenoh_teleop.common.bilateral.stability import Verdict
+from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.math.geometry import Array, pose_from_rotvec, so3_log
+from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
+from zenoh_teleop.common.vision.observer import VisualMotionObserver
+
+TelemetrySink = Callable[[dict[str, Any]], None]
+
+
+class ExternalWrench(Protocol):
+    """What acts on the robot from outside the controller (operator or environment)."""
+
+    def wrench(self, t_s: float, g_co_true: Array, V_true: Array) -> Wrench: ...
+
+
+class FeatureSource(Protocol):
+    """A camera: features of the target for the true relative pose at time ``t_s``.
+
+    ``camera`` is the intrinsics the observer is given and ``points_o`` (n, 3) the target
+    points that ``FeatureFrame.ids`` index; a source with images also has ``last_image``.
+    """
+
+    camera: PinholeCamera
+    points_o: Array
+
+    def capture(self, g_co_true: Array, t_s: float) -> FeatureFrame: ...
+
+
+class RobotWorld(Protocol):
+    """The part of a simulated world a node uses (see ``zenoh_teleop.common.sim.quadrotor``)."""
+
+    @property
+    def time_s(self) -> float: ...
+
+    def relative_pose(self) -> Array: ...
+
+    def body_velocity(self) -> Array: ...
+
+    def apply_body_wrench(self, force_b: Array, torque_b: Array) -> None: ...
+
+    def step(self, n: int = 1) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class CameraSnapshot:
+    """One camera frame kept for the run's pictures: image, detected and predicted pixels."""
+
+    t_s: float
+    image: Array
+    detected_px: Array
+    predicted_px: Array
+
+
+@dataclass
+class NodeCounters:
+    """Per-node counts (messages sent and received are the endpoint's)."""
+
+    ticks: int = 0
+    frames: int = 0
+    frames_without_features: int = 0
+
+
+def initial_pose(scenario: Scenario, role: str) -> Array:
+    """True initial ``g_co`` of a role from ``[initial]``."""
+    init = scenario.initial
+    if role == "master":
+        return pose_from_rotvec(np.array(init.master_p_co), np.array(init.master_zeta_co))
+    return pose_from_rotvec(np.array(init.slave_p_co), np.array(init.slave_zeta_co))
+
+
+def target_points(scenario: Scenario) -> Array:
+    """Target feature points (n, 3) in the object frame (they lie in its x-y plane)."""
+    pts = np.array(scenario.target.points_m, dtype=float)
+    return np.column_stack([pts, np.zeros(len(pts))])
+
+
+def make_camera(scenario: Scenario) -> PinholeCamera:
+    cam = scenario.camera
+    return PinholeCamera.from_fov(cam.width, cam.height, cam.vertical_fov_deg)
+
+
+class EndpointNode(ABC):
+    """What every node kind (quadrotor here, arm in ``slave.arm_node``) offers its runtimes.
+
+    The runtimes read ``decoder``, ``supervisor``, ``verdict``, ``warnings``, ``counters`` and
+    ``status_p_co``, set ``peer_alive`` and ``incarnation``, and call :meth:`deliver`,
+    :meth:`tick` and :meth:`close`; a node kind provides the abstract members and ``endpoint``.
+    """
+
+    role: str
+    peer_role: str
+    dt_s: float  # control period (s)
+    endpoint: CouplingEndpoint
+    counters: NodeCounters
+    camera_snapshots: list[CameraSnapshot]
+
+    @property
+    @abstractmethod
+    def t_s(self) -> float:
+        """Node (simulated) time (s)."""
+
+    @property
+    @abstractmethod
+    def status_p_co(self) -> Array:
+        """The node's position in channel form (``p_co``, m), for status lines."""
+
+    @abstractmethod
+    def tick(self) -> bytes:
+        """One control period; returns the encoded outgoing state message."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the node's world (and any helper process)."""
+
+    @property
+    def decoder(self) -> StateDecoder:
+        return self.endpoint.decoder
+
+    @property
+    def supervisor(self) -> CouplingSupervisor:
+        return self.endpoint.supervisor
+
+    @property
+    def verdict(self) -> Verdict:
+        return self.endpoint.verdict
+
+    @property
+    def warnings(self) -> list[str]:
+        return self.endpoint.warnings
+
+    @property
+    def peer_alive(self) -> bool:
+        return self.endpoint.peer_alive
+
+    @peer_alive.setter
+    def peer_alive(self, alive: bool) -> None:
+        self.endpoint.peer_alive = alive
+
+    @property
+    def incarnation(self) -> int:
+        return self.endpoint.incarnation
+
+    @incarnation.setter
+    def incarnation(self, inc: int) -> None:
+        self.endpoint.incarnation = inc
+
+    def report_extra(self) -> dict[str, object]:
+        """Node-kind specific entries of ``telemetry/<role>.json`` (none by default)."""
+        return {}
+
+    def side_inputs(self) -> Mapping[str, Callable[[object, float], object]]:
+        """Streams besides the peer's state: name -> handler(payload, receive time s); the
+        real-time runtime subscribes ``teleop/<sid>/<name>`` for each. None by default."""
+        return {}
+
+    def deliver(self, payload: object, recv_wall_s: float) -> StateMessage | None:
+        """Hand a received payload to the node; bad or stale messages are counted and dropped.
+
+        Returns the accepted message (it becomes the newest peer state), or None.
+        """
+        return self.endpoint.deliver(payload, recv_wall_s)
+
+
+class TeleopNode(EndpointNode):
+    """A master or slave quadrotor node. Owns its world; call :meth:`close` when done."""
+
+    def __init__(
+        self,
+        role: str,
+        sid: str,
+        scenario: Scenario,
+        world: RobotWorld,
+        features: FeatureSource,
+        external: ExternalWrench,
+        wall_clock: Callable[[], float],
+        telemetry: TelemetrySink | None = None,
+    ) -> None:
+        self.role = role
+        self.peer_role = "slave" if role == "master" else "master"
+        self.scenario = scenario
+        self.world = world
+        self.features = features
+        self.external = external
+        self._wall = wall_clock
+        self._telemetry = telemetry
+        run = scenario.run
+        self.dt_s = 1.0 / run.control_hz
+        self.substeps = round(run.physics_hz / run.control_hz)
+        self.frame_period_s = 1.0 / scenario.camera.rate_hz
+        self.telemetry_period_s = 1.0 / run.telemetry_hz
+        g0 = world.relative_pose()
+        err = pose_from_rotvec(
+            np.array(scenario.observer.initial_error_p),
+            np.array(scenario.observer.initial_error_zeta),
+        )
+        self.observer = VisualMotionObserver(
+            camera=features.camera,
+            target_points_o=features.points_o,
+            gain=np.array(scenario.observer.K_e),
+            g_co_initial=g0 @ err,
+            min_points=scenario.observer.min_points,
+        )
+        g_est = self.observer.g_co
+        self._V_meas = world.body_velocity()
+        self.endpoint = CouplingEndpoint(
+            role,
+            sid,
+            scenario,
+            scenario.robot.mass_kg,
+            scenario.robot.inertia,
+            run.control_hz,
+            wall_clock,
+            RobotState(g_est[:3, 3], so3_log(g_est[:3, :3]), self._V_meas[:3], self._V_meas[3:]),
+        )
+        self.counters = NodeCounters()
+        self._next_frame_s = 0.0
+        self._next_row_s = 0.0
+        self._feature_count = 0
+        self._measured_velocity = scenario.observer.velocity == "measured"
+        n_snap = scenario.camera.snapshots if hasattr(features, "last_image") else 0
+        self._snapshot_times = [k * run.duration_s / max(n_snap, 1) for k in range(n_snap)]
+        self.camera_snapshots: list[CameraSnapshot] = []
+        self.last_external = Wrench(np.zeros(3), np.zeros(3))
+
+    @property
+    def t_s(self) -> float:
+        """Node (simulated) time: the physics time of its world (s)."""
+        return self.world.time_s
+
+    @property
+    def status_p_co(self) -> Array:
+        """The estimated target position in the camera frame (m), for status lines."""
+        return self.observer.g_co[:3, 3]
+
+    def tick(self) -> bytes:
+        """One control period; returns the encoded outgoing state message."""
+        t = self.world.time_s
+        g_true = self.world.relative_pose()
+        if t + 1e-9 >= self._next_frame_s:
+            frame = self.features.capture(g_true, t)
+            self._feature_count = frame.count
+            if self._snapshot_times and t + 1e-9 >= self._snapshot_times[0]:
+                self._take_snapshot(frame)
+            self.observer.correct(frame)
+            self.counters.frames += 1
+            self.counters.frames_without_features = self.observer.frames_without_features
+            self._next_frame_s += self.frame_period_s
+        V_meas = self._V_meas
+        est = self.observer.estimate(V_meas)
+        if self._measured_velocity:
+            own = RobotState(est.p_co, est.zeta_co, V_meas[:3], V_meas[3:])
+        else:
+            own = RobotState(est.p_co, est.zeta_co, est.v, est.omega)
+        control = self.endpoint.control(own, self.dt_s)
+        external = self.external.wrench(t, g_true, V_meas)
+        self.world.apply_body_wrench(
+            control.force + external.force, control.torque + external.torque
+        )
+        self.world.step(self.substeps)
+        V_next = self.world.body_velocity()
+        # trapezoidal odometry over the period: the observer sees the mean body velocity
+        self.observer.predict(0.5 * (V_meas + V_next), self.dt_s)
+        self._V_meas = V_next
+        self.last_external = external
+        self.counters.ticks += 1
+        self.endpoint.check_stability(t, own)
+        if self._telemetry is not None and t + 1e-9 >= self._next_row_s:
+            self._next_row_s += self.telemetry_period_s
+            self._telemetry(self._row(t, g_true, own))
+        return self.endpoint.message(t, own, external)
+
+    def _take_snapshot(self, frame: FeatureFrame) -> None:
+        """Keep the frame's image with detected and predicted (before correction) points."""
+        self._snapshot_times.pop(0)
+        image = getattr(self.features, "last_image", None)
+        if image is None:
+            return
+        pts = self.features.points_o[frame.ids]
+        predicted = self.observer.camera.project(self.observer.g_co, pts) if pts.size else pts
+        self.camera_snapshots.append(
+            CameraSnapshot(self.world.time_s, image.copy(), frame.pixels.copy(), predicted)
+        )
+
+    def _row(self, t: float, g_true: Array, own: RobotState) -> dict[str, object]:
+        return {
+            "t": t,
+            "wall": self._wall(),
+            "p_co": own.p_co.tolist(),
+            "zeta_co": own.zeta_co.tolist(),
+            "p_co_true": g_true[:3, 3].tolist(),
+            "zeta_co_true": so3_log(g_true[:3, :3]).tolist(),
+            "f_ext": self.last_external.force.tolist(),
+            "tau_ext": self.last_external.torque.tolist(),
+            "n_features": self._feature_count,
+            **self.endpoint.telemetry_columns(own),
+        }
+
+    def close(self) -> None:
+        self.world.close()
+
+
+def build_node(
+    role: str,
+    sid: str,
+    scenario: Scenario,
+    external: ExternalWrench,
+    wall_clock: Callable[[], float],
+    telemetry: TelemetrySink | None = None,
+) -> TeleopNode:
+    """A node with its PyBullet quadrotor world and its camera (analytic or rendered).
+
+    A rendered camera with ``[camera] worker`` renders in its own process, one frame late
+    (see :mod:`zenoh_teleop.common.sim.camera_worker`); the node's ``close()`` stops that process.
+    """
+    # imported here so that the pure modules above never pull in pybullet or cv2
+    from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
+
+    robot, cam = scenario.robot, scenario.camera
+    spec = QuadrotorSpec(
+        mass_kg=robot.mass_kg, inertia_kgm2=robot.inertia, physics_hz=scenario.run.physics_hz
+    )
+    rng = np.random.default_rng([scenario.run.seed, ROLE_SEED_OFFSET[role]])
+    features: FeatureSource
+    node_world: RobotWorld
+    if cam.mode == "rendered":
+        from zenoh_teleop.common.sim.rendered_camera import (
+            RenderedCameraSpec,
+            RenderedFeatureSource,
+        )
+        from zenoh_teleop.common.vision.markers import corner_points
+
+        layout = marker_layout(scenario)
+        g0 = initial_pose(scenario, role)
+        render_spec = RenderedCameraSpec(
+            width=cam.width,
+            height=cam.height,
+            vertical_fov_deg=cam.vertical_fov_deg,
+            noise_px=cam.noise_px,
+            image_noise_std=cam.image_noise_std,
+            distortion=cam.distortion,
+            calibration_error_focal=cam.calibration_error_focal,
+            calibration_error_principal_px=cam.calibration_error_principal_px,
+        )
+        world = QuadrotorWorld(spec, corner_points(layout), g0)
+        node_world = world
+        if cam.worker:
+            from zenoh_teleop.common.sim.camera_worker import WorkerFeatureSource, WorldWithCamera
+
+            try:
+                worker = WorkerFeatureSource(layout, render_spec, rng, g0, name=f"{role} camera")
+            except BaseException:
+                world.close()
+                raise
+            features, node_world = worker, WorldWithCamera(world, worker)
+        else:
+            features = RenderedFeatureSource(world, layout, render_spec, rng)
+    else:
+        from zenoh_teleop.common.sim.features import AnalyticFeatureSource
+
+        points = target_points(scenario)
+        world = QuadrotorWorld(spec, points, initial_pose(scenario, role))
+        true_camera = make_camera(scenario)
+        features = AnalyticFeatureSource(
+            true_camera,
+            points,
+            cam.noise_px,
+            rng,
+            observer_camera=true_camera.with_calibration_error(
+                cam.calibration_error_focal, cam.calibration_error_principal_px
+            ),
+        )
+        node_world = world
+    try:
+        return TeleopNode(
+            role, sid, scenario, node_world, features, external, wall_clock, telemetry
+        )
+    except BaseException:
+        node_world.close()  # a camera worker must not outlive a node that failed to build
+        raise
+
+
+def marker_layout(scenario: Scenario) -> Any:
+    """The ArUco layout of ``[target]`` (rendered camera)."""
+    from zenoh_teleop.common.config import ConfigError
+    from zenoh_teleop.common.vision.markers import MarkerLayout, MarkerLayoutError
+
+    target = scenario.target
+    try:
+        return MarkerLayout(
+            dictionary=target.marker_dictionary,
+            ids=target.marker_ids,
+            centers_m=tuple((float(c[0]), float(c[1])) for c in target.marker_centers_m),
+            size_m=target.marker_size_m,
+        )
+    except MarkerLayoutError as exc:
+        raise ConfigError(f"target markers: {exc}") from exc
+
+
+ROLE_SEED_OFFSET = {"master": 1, "slave": 2}

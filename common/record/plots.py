@@ -1,0 +1,203 @@
+"""Figures of a run from its telemetry logs: relative poses, operator vs environment wrench, delay.
+
+The figures follow paper A: relative poses of master and slave over time (Figs. 3, 5) and the
+operator's force against the environment's (Fig. 4), plus a histogram of one-way link delay.
+Poses are ``g_co``, the target seen from each robot's camera frame (OpenCV axes): ``p_co`` in m,
+the rotation vector ``zeta_co`` in rad; forces in N, torques in N m; time is each node's sim
+time ``t`` in s.
+
+matplotlib is imported inside the functions and drives an Agg canvas per figure, so importing
+this module, or ``common``, neither loads matplotlib nor touches pyplot's global state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from zenoh_teleop.common.record.telemetry import TelemetryLog, read_telemetry
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+DPI = 150
+_COLORS = {"master": "tab:blue", "slave": "tab:orange"}
+_TRUE_COLORS = {"master": "midnightblue", "slave": "saddlebrown"}
+_AXES = "xyz"
+_MAX_BINS = 80
+
+
+def _figure(figsize: tuple[float, float]) -> Figure:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, out: Path) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=DPI)
+    fig.clear()  # no pyplot registry holds it; clearing frees the artists at once
+    return out
+
+
+def _series(log: TelemetryLog, name: str, axis: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t, component ``axis`` of vector column ``name``), or None if the log lacks it."""
+    t = log.columns.get("t")
+    values = log.columns.get(name)
+    if t is None or values is None or values.ndim != 2 or values.shape[1] <= axis:
+        return None
+    if values.dtype == object:
+        return None
+    return t, values[:, axis]
+
+
+def _no_data(ax: Axes, text: str = "no data") -> None:
+    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="gray")
+
+
+def _grid_of_vectors(
+    fig: Figure,
+    logs: Sequence[tuple[str, str, TelemetryLog]],
+    rows: Sequence[tuple[str, str, str]],
+    truth: bool,
+) -> None:
+    """Panels x, y, z per (column, TeX symbol, unit); one line per (role, label, log).
+
+    With ``truth``, the ``<column>_true`` series is drawn dashed and thin above the estimates
+    so that a noisy estimate does not hide it.
+    """
+    axes = fig.subplots(len(rows), 3, sharex=True, squeeze=False)
+    for r, (column, symbol, unit) in enumerate(rows):
+        for a in range(3):
+            ax = axes[r, a]
+            plotted = False
+            for role, label, log in logs:
+                series = _series(log, column, a)
+                if series is not None:
+                    ax.plot(*series, color=_COLORS.get(role), lw=1.4, alpha=0.85, label=label)
+                    plotted = True
+            for role, label, log in logs if truth else ():
+                true = _series(log, f"{column}_true", a)
+                if true is not None:
+                    ax.plot(
+                        *true,
+                        color=_TRUE_COLORS.get(role),
+                        lw=0.9,
+                        ls="--",
+                        label=f"{label} (true)",
+                    )
+                    plotted = True
+            if not plotted:
+                _no_data(ax)
+            sub = symbol.rpartition("_")[2] if "_" in symbol else ""
+            base = symbol.partition("_")[0]
+            index = f"{sub},{_AXES[a]}" if sub else _AXES[a]
+            ax.set_ylabel(f"${base}_{{{index}}}$ [{unit}]")
+            ax.grid(True, alpha=0.3)
+            if r == len(rows) - 1:
+                ax.set_xlabel("time t [s]")
+    handles, labels = [], []
+    for ax in axes.flat:  # a panel may hold a line another lacks
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncols=min(4, len(labels)))
+
+
+def plot_poses(master: TelemetryLog, slave: TelemetryLog, out: Path) -> Path:
+    """Relative pose ``g_co`` of master and slave: p_co x, y, z (m) and zeta_co x, y, z (rad).
+
+    Estimates are solid, ground truth dashed and thin. Returns ``out`` (PNG, 150 dpi).
+    """
+    fig = _figure((12.0, 6.5))
+    _grid_of_vectors(
+        fig,
+        [("master", "master", master), ("slave", "slave", slave)],
+        [("p_co", "p_co", "m"), ("zeta_co", r"\zeta_co", "rad")],
+        truth=True,
+    )
+    fig.suptitle("Relative pose of the target in each camera frame: estimate vs truth")
+    return _save(fig, out)
+
+
+def plot_forces(master: TelemetryLog, slave: TelemetryLog, out: Path) -> Path:
+    """Operator wrench (master ``f_ext``, ``tau_ext``) vs environment wrench (slave), per axis."""
+    fig = _figure((12.0, 6.5))
+    _grid_of_vectors(
+        fig,
+        [("master", "operator (master)", master), ("slave", "environment (slave)", slave)],
+        [("f_ext", "f", "N"), ("tau_ext", r"\tau", "N m")],
+        truth=False,
+    )
+    fig.suptitle("External wrench: operator on the master vs environment on the slave")
+    return _save(fig, out)
+
+
+def plot_link_delay(delays_ms: Mapping[str, np.ndarray], out: Path) -> Path:
+    """Histogram of one-way delay per direction (ms; non-finite samples are dropped)."""
+    directions = list(delays_ms) or ["(no direction)"]
+    fig = _figure((5.0 * len(directions), 4.0))
+    axes = fig.subplots(1, len(directions), squeeze=False)[0]
+    for ax, direction in zip(axes, directions, strict=True):
+        values = np.asarray(delays_ms.get(direction, np.empty(0)), dtype=float).ravel()
+        finite = values[np.isfinite(values)]
+        ax.set_title(f"{direction} (n = {finite.size})")
+        ax.set_xlabel("one-way delay [ms]")
+        ax.set_ylabel("samples")
+        ax.grid(True, alpha=0.3)
+        if finite.size == 0:
+            _no_data(ax, "no finite delay samples")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            continue
+        spread = float(np.ptp(finite))
+        if spread <= 1e-9 * max(1.0, float(np.abs(finite).max())):
+            bins: Any = 1  # a constant delay (simulated time): "auto" cannot bin a zero range
+        else:
+            edges = np.histogram_bin_edges(finite, bins="auto")
+            bins = edges if len(edges) <= _MAX_BINS + 1 else _MAX_BINS
+        ax.hist(finite, bins=bins, color="tab:green", alpha=0.75)
+        median, p99 = np.percentile(finite, [50, 99])
+        ax.axvline(median, color="k", lw=1.2, label=f"median {median:.1f} ms")
+        ax.axvline(p99, color="tab:red", lw=1.2, ls="--", label=f"p99 {p99:.1f} ms")
+        ax.legend(loc="best")
+    fig.suptitle("Link delay seen by the receiver (per control period)")
+    return _save(fig, out)
+
+
+def _peer_delay_ms(log: TelemetryLog) -> np.ndarray:
+    delay = log.columns.get("peer_delay_s")
+    if delay is None or delay.dtype == object:
+        return np.empty(0)
+    delay_ms: np.ndarray = np.asarray(delay, dtype=float) * 1e3
+    return delay_ms[np.isfinite(delay_ms)]
+
+
+def plot_run(run_dir: Path) -> list[Path]:
+    """Reads ``run_dir/telemetry/{master,slave}.msgpack``; writes poses, forces, link_delay PNGs.
+
+    The delay of direction master -> slave is what the slave measured (its ``peer_delay_s``),
+    and the reverse. Returns the paths under ``run_dir/plots``.
+    """
+    run_dir = Path(run_dir)
+    master = read_telemetry(run_dir / "telemetry" / "master.msgpack")
+    slave = read_telemetry(run_dir / "telemetry" / "slave.msgpack")
+    plots = run_dir / "plots"
+    delays = {
+        "master → slave": _peer_delay_ms(slave),
+        "slave → master": _peer_delay_ms(master),
+    }
+    return [
+        plot_poses(master, slave, plots / "poses.png"),
+        plot_forces(master, slave, plots / "forces.png"),
+        plot_link_delay(delays, plots / "link_delay.png"),
+    ]

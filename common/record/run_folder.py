@@ -1,0 +1,66 @@
+"""The output folder of a run: resolved config, telemetry, summary, plots.
+
+Layout (ARCHITECTURE.md): ``config.toml``, ``telemetry/<role>.msgpack``, ``summary.json``,
+``plots/*.png``. The default folder is ``runs/<scenario>-<UTC timestamp>/``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.record.summary import to_json_ready
+
+
+def default_run_dir(scenario_name: str, root: Path = Path("runs")) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    path = root / f"{scenario_name}-{stamp}"
+    n = 1
+    while path.exists():
+        n += 1
+        path = root / f"{scenario_name}-{stamp}-{n}"
+    return path
+
+
+def prepare_run_dir(out: Path, scenario: Scenario) -> Path:
+    """Create the folder and write the fully resolved ``config.toml``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "telemetry").mkdir(exist_ok=True)
+    (out / "config.toml").write_text(tomli_w.dumps(scenario.to_toml_dict()))
+    return out
+
+
+def telemetry_dir(out: Path) -> Path:
+    return out / "telemetry"
+
+
+def write_summary(out: Path, summary: Mapping[str, Any]) -> Path:
+    """Write ``summary.json`` atomically (a reader never sees half a file)."""
+    path = out / "summary.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(to_json_ready(dict(summary)), indent=2, sort_keys=False) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def read_summary(out: Path) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads((out / "summary.json").read_text())
+    return data
+
+
+def write_camera_pictures(out: Path, role: str, snapshots: Sequence[Any]) -> Path | None:
+    """``plots/camera_<role>.png``: the kept frames with detected (green) and predicted (red)
+    points drawn over them; None when the node kept no frame (analytic camera)."""
+    if not snapshots:
+        return None
+    from zenoh_teleop.common.sim.rendered_camera import draw_overlay, save_snapshots
+
+    images = [draw_overlay(s.image, s.detected_px, s.predicted_px) for s in snapshots]
+    path = out / "plots" / f"camera_{role}.png"
+    save_snapshots(images, path)
+    return path

@@ -1,0 +1,120 @@
+"""Visual motion observer (paper A, eqs. 3-8), integrated on SE(3).
+
+The observer keeps an estimate ``ḡ_co`` of the target's pose in the camera frame. It is
+driven by the camera's measured body velocity ``V^b_wc = [v; ω]`` (odometry/IMU, camera
+frame) and corrected by image features; it never sees the true pose.
+
+Continuous time (eq. 5): ``V̄^b_co = -Ad(ḡ_co⁻¹) V^b_wc + K_e e_e`` with the estimation
+error ``e_e = J†(ḡ_co) (f - f̄)`` (eq. 4) measured from features ``f`` and predicted
+features ``f̄``.
+
+Discretisation (documented choice): features arrive at the camera rate (30 Hz) while the
+observer runs at the control rate. At a frame, ``e_e`` is measured; between frames, the
+correction velocity ``K_e e`` is applied while the error it removes is propagated,
+``e ← exp(-K_e dt) e``. The error thus decays exactly as ``exp(-K_e t)`` whatever the frame
+and control rates, so the paper's gain keeps its meaning and the update is stable for any
+``K_e·T`` (the naive Euler step needs ``K_e·T < 2``). The pose part is exact too:
+``ḡ ← exp(-V̂_wc dt) ḡ exp(ĉ)``, because the left (motion) and right (correction) flows of
+``dḡ/dt = -V̂_wc ḡ + ḡ ĉ`` commute.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from zenoh_teleop.common.math.geometry import Array, adjoint_apply, inverse, se3_exp, so3_log
+from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
+
+
+@dataclass(frozen=True)
+class ObserverEstimate:
+    """What the observer tells the controller, all in the camera frame.
+
+    ``p_co`` (m) and ``zeta_co`` (rad) describe ``ḡ_co``; ``v`` (m/s) and ``omega`` (rad/s)
+    are the camera body velocity recovered from the estimate's rate (eqs. 18-19, 53).
+    """
+
+    g_co: Array
+    p_co: Array
+    zeta_co: Array
+    v: Array
+    omega: Array
+
+
+class VisualMotionObserver:
+    """Estimate of ``g_co`` from image features and the camera's body velocity."""
+
+    def __init__(
+        self,
+        camera: PinholeCamera,
+        target_points_o: Array,
+        gain: Array,
+        g_co_initial: Array,
+        min_points: int = 4,
+    ) -> None:
+        self.camera = camera
+        self.points_o = np.asarray(target_points_o, dtype=float)
+        self.gain = np.asarray(gain, dtype=float).reshape(6)
+        self.min_points = int(min_points)
+        self.g_co = np.array(g_co_initial, dtype=float)
+        self.error = np.zeros(6)  # remaining estimation error e_e, predicted between frames
+        self.frames = 0
+        self.frames_without_features = 0
+        self.last_frame_ok = False
+        self._correction_velocity = np.zeros(6)  # K_e e at the latest step (1/s units)
+
+    def correct(self, frame: FeatureFrame) -> bool:
+        """Measure ``e_e`` from a frame (eq. 4). Returns False if it had too few points.
+
+        With too few points the observer keeps predicting from velocity alone and the
+        previous error is dropped, so no stale correction is applied.
+        """
+        self.frames += 1
+        if frame.ids.size < self.min_points:
+            self.frames_without_features += 1
+            self.last_frame_ok = False
+            self.error = np.zeros(6)
+            return False
+        pts = self.points_o[frame.ids]
+        predicted = self.camera.features(self.g_co, pts)
+        J = self.camera.image_jacobian(self.g_co, pts)
+        residual = frame.pixels.reshape(-1) - predicted
+        # least squares through the normal equations: J has full column rank for >= 4
+        # non-degenerate points, and a 6x6 solve is far cheaper than an SVD at 30 Hz
+        JtJ = J.T @ J
+        try:
+            self.error = np.asarray(np.linalg.solve(JtJ, J.T @ residual), dtype=float)
+        except np.linalg.LinAlgError:
+            self.error = np.asarray(np.linalg.lstsq(J, residual, rcond=None)[0], dtype=float)
+        self.last_frame_ok = True
+        return True
+
+    def predict(self, V_wc: Array, dt_s: float) -> None:
+        """Advance the estimate by ``dt_s`` with the camera body velocity ``V_wc = [v; ω]``."""
+        decay = np.exp(-self.gain * dt_s)
+        correction = (1.0 - decay) * self.error  # ∫ K_e e dt over the step
+        self._correction_velocity = self.gain * self.error
+        self.error = decay * self.error
+        motion = se3_exp(-np.asarray(V_wc, dtype=float) * dt_s)
+        self.g_co = motion @ self.g_co @ se3_exp(correction)
+
+    def estimate(self, V_wc: Array) -> ObserverEstimate:
+        """Current estimate, with the camera velocity recovered from ``dḡ_co/dt``.
+
+        ``V̄^b_co = -Ad(ḡ⁻¹) V_wc + K_e e``; the camera velocity that explains it is
+        ``-Ad(ḡ) V̄^b_co = V_wc - Ad(ḡ) K_e e`` (eq. 53 rewritten with the exact rate).
+        """
+        V_est = np.asarray(V_wc, dtype=float) - adjoint_apply(self.g_co, self._correction_velocity)
+        return ObserverEstimate(
+            g_co=self.g_co,
+            p_co=self.g_co[:3, 3].copy(),
+            zeta_co=so3_log(self.g_co[:3, :3]),
+            v=V_est[:3],
+            omega=V_est[3:],
+        )
+
+    def error_to(self, g_co_true: Array) -> tuple[float, float]:
+        """Estimation error against a ground truth (for tests and telemetry only): m, rad."""
+        g_ee = inverse(self.g_co) @ g_co_true
+        return float(np.linalg.norm(g_ee[:3, 3])), float(np.linalg.norm(so3_log(g_ee[:3, :3])))
