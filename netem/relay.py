@@ -24,6 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import zenoh
+
 from zenoh_teleop.common.transport.net import declare_alive, net_state_key, state_key
 from zenoh_teleop.netem.delay_line import DelayLine
 from zenoh_teleop.netem.policy import LinkDirectionSpec, LinkPolicy

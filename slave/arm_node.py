@@ -35,6 +35,7 @@ from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+
 from zenoh_teleop.common.arm.controller import (
     ArmCommand,
     ArmController,
@@ -53,7 +54,7 @@ from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import ConfigError, Scenario
 from zenoh_teleop.common.math.geometry import Array, rotx
-from zenoh_teleop.common.node.teleop_node import (
+from zenoh_teleop.common.node.base import (
     CameraSnapshot,
     EndpointNode,
     NodeCounters,

@@ -25,6 +25,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
+
 from zenoh_teleop.common.arm.controller import (
     ArmController,
     ArmControllerSpec,
@@ -47,6 +48,7 @@ from zenoh_teleop.common.arm.trajectory import (
 )
 from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, so3_exp, so3_log
 from zenoh_teleop.common.math.quaternion import quat_from_matrix
+from zenoh_teleop.common.math.stats import median_p99_dict
 from zenoh_teleop.common.sim.arm import ArmWorld, ArmWorldSpec
 
 # tool z along -z_o, tool x along -x_o: a half turn about y_o (the arm world's home pose)
@@ -58,15 +60,9 @@ class ArmTaskError(ValueError):
 
 
 def _percentiles(values: Sequence[float] | Array) -> dict[str, float]:
-    if len(values) == 0:
-        return {"median": math.nan, "p99": math.nan, "max": math.nan, "n": 0}
     arr = np.asarray(values, dtype=float)
-    return {
-        "median": float(np.median(arr)),
-        "p99": float(np.percentile(arr, 99)),
-        "max": float(arr.max()),
-        "n": int(arr.size),
-    }
+    peak = float(arr.max()) if arr.size else math.nan
+    return {**median_p99_dict(arr), "max": peak, "n": int(arr.size)}
 
 
 @dataclass(frozen=True, eq=False)

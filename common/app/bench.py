@@ -16,16 +16,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from zenoh_teleop.common.app.launcher import teleop_command
 from zenoh_teleop.common.app.roles import build_role
 from zenoh_teleop.common.config import load_scenario
+from zenoh_teleop.common.math.stats import median_p99_dict
 from zenoh_teleop.common.node.teleop_node import initial_pose, target_points
 from zenoh_teleop.common.runtime.lockstep import run_lockstep
 
 
 def _percentiles_us(samples_s: list[float]) -> dict[str, float]:
-    a = np.asarray(samples_s) * 1e6
-    return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99))}
+    return median_p99_dict(samples_s, scale=1e6, suffix="_us")
 
 
 def bench_physics_only(seconds: float) -> dict[str, Any]:

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import zenoh
+
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.record.progress import ProgressBar
 from zenoh_teleop.common.record.run_folder import prepare_run_dir, write_summary

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from zenoh_teleop.common.config import Scenario
-from zenoh_teleop.common.node.teleop_node import EndpointNode, TelemetrySink
+from zenoh_teleop.common.node.base import EndpointNode, TelemetrySink
 
 
 def build_role(

@@ -47,7 +47,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,12 +60,18 @@ from zenoh_teleop.common.config import (
     load_scenario_data,
     parse_override,
 )
+from zenoh_teleop.common.config.grid import (
+    GridAxis,
+    SweepError,
+    format_value,
+    is_number,
+    parse_grid,
+    toml_literal,
+)
 
-MAX_AXIS_VALUES = 10_000
 MAX_POINTS = 100_000
 POINT_ID_VERSION = 1  # bump when the id's recipe changes (old sweep.csv rows then rerun)
 _ID_RE = re.compile(r"^[0-9a-f]{16}$")
-_RANGE_TOL = 1e-9  # in steps: 0:1.5:0.1 includes 1.5 although 15 * 0.1 != 1.5 in floats
 _PARENT_POLL_S = 0.5
 _EXIT_OK, _EXIT_FAILED = 0, 1
 
@@ -87,134 +92,6 @@ TAIL_COLUMNS: tuple[str, ...] = ("wall_s", "point_id")  # point_id last: a cut l
 BENCH_GRID: tuple[str, ...] = ("control.damping_m=0,2,5,10", "link.m2s_delay_s=0:0.9:0.1")
 
 
-class SweepError(ConfigError):
-    """A bad ``--grid``, a conflicting option, or a sweep folder that is in use."""
-
-
-# --------------------------------------------------------------------------- grid parsing
-
-
-@dataclass(frozen=True)
-class GridAxis:
-    """One ``--grid``: a config key ``section.key`` and the values it takes, in order."""
-
-    key: str
-    values: tuple[Any, ...]
-
-    def __post_init__(self) -> None:
-        if not self.values:
-            raise SweepError(f"--grid {self.key}: has no values")
-        if len(self.values) > MAX_AXIS_VALUES:
-            raise SweepError(
-                f"--grid {self.key}: {len(self.values)} values; at most {MAX_AXIS_VALUES}"
-            )
-        for i, v in enumerate(self.values):
-            if v in self.values[:i]:
-                raise SweepError(f"--grid {self.key}: value {format_value(v)} appears twice")
-
-    @property
-    def numeric(self) -> bool:
-        """True if every value is a number (not a bool): the axis can be a plot axis."""
-        return all(_is_number(v) for v in self.values)
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-def _toml_value(text: str) -> Any:
-    return tomllib.loads(f"v = {text}")["v"]
-
-
-def _number(text: str) -> int | float | None:
-    """A TOML number (or a Python float literal such as ``.5``), else None."""
-    try:
-        value = _toml_value(text)
-    except tomllib.TOMLDecodeError:
-        try:
-            return float(text)
-        except ValueError:
-            return None
-    return value if _is_number(value) else None
-
-
-def _range_values(key: str, parts: Sequence[str]) -> tuple[Any, ...]:
-    a, b, step = (_number(p) for p in parts)
-    assert a is not None and b is not None and step is not None
-    where = f"--grid {key}={':'.join(parts)}"
-    if step == 0 or not all(math.isfinite(x) for x in (a, b, step)):
-        raise SweepError(f"{where}: start, stop and step must be finite numbers, step != 0")
-    span = (b - a) / step
-    if span < -_RANGE_TOL:
-        raise SweepError(f"{where}: step {step} never reaches {b} from {a}")
-    n = math.floor(span + _RANGE_TOL) + 1
-    if n > MAX_AXIS_VALUES:
-        raise SweepError(f"{where}: {n} values; at most {MAX_AXIS_VALUES}")
-    if all(isinstance(x, int) for x in (a, b, step)):
-        return tuple(int(a + i * step) for i in range(n))
-    return tuple(float(f"{a + i * step:.12g}") for i in range(n))
-
-
-def _list_values(key: str, rhs: str) -> tuple[Any, ...]:
-    try:
-        return tuple(_toml_value(f"[{rhs}]"))
-    except tomllib.TOMLDecodeError:
-        pass
-    if any(c in rhs for c in "[]{}"):  # a bare-word split would cut arrays apart
-        raise SweepError(f"--grid {key}={rhs}: not a valid TOML value list")
-    values = []
-    for item in rhs.split(","):
-        word = item.strip()
-        if not word:
-            raise SweepError(f"--grid {key}={rhs}: empty value in the list")
-        try:
-            values.append(_toml_value(word))
-        except tomllib.TOMLDecodeError:
-            values.append(word)  # a bare word is a string, as in --set
-    return tuple(values)
-
-
-def parse_grid(text: str) -> GridAxis:
-    """Parse one ``--grid`` argument (syntax in the module docstring).
-
-    >>> parse_grid("link.m2s_delay_s=0:0.3:0.1").values
-    (0.0, 0.1, 0.2, 0.3)
-    >>> parse_grid("control.attitude=bilateral,coordination").values
-    ('bilateral', 'coordination')
-    """
-    if "=" not in text:
-        raise SweepError(f"--grid {text!r}: expected section.key=values")
-    lhs, rhs = (s.strip() for s in text.split("=", 1))
-    parts = lhs.split(".")
-    if len(parts) != 2 or not all(p.strip() for p in parts):
-        raise SweepError(f"--grid {text!r}: the key must be section.key (one key per --grid)")
-    if not rhs:
-        raise SweepError(f"--grid {text!r}: no values after '='")
-    pieces = rhs.split(":")
-    if len(pieces) > 1 and all(_number(p.strip()) is not None for p in pieces):
-        if len(pieces) != 3:
-            raise SweepError(f"--grid {text!r}: a range is start:stop:step")
-        return GridAxis(lhs, _range_values(lhs, [p.strip() for p in pieces]))
-    return GridAxis(lhs, _list_values(lhs, rhs))
-
-
-def format_value(value: Any) -> str:
-    """A grid value as text: bare strings as they are, everything else as a TOML literal."""
-    if isinstance(value, str):
-        return value
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return "nan" if math.isnan(value) else repr(value)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_literal(v) for v in value) + "]"
-    return str(value)
-
-
-def _toml_literal(value: Any) -> str:
-    return json.dumps(value) if isinstance(value, str) else format_value(value)
-
-
 # --------------------------------------------------------------------------- the plan
 
 
@@ -230,7 +107,7 @@ class SweepPoint:
     @property
     def overrides(self) -> tuple[str, ...]:
         """The point's grid values as ``--set`` arguments (TOML values)."""
-        return tuple(f"{k}={_toml_literal(v)}" for k, v in self.values)
+        return tuple(f"{k}={toml_literal(v)}" for k, v in self.values)
 
     def describe(self) -> str:
         return ", ".join(f"{k}={format_value(v)}" for k, v in self.values)
@@ -377,7 +254,7 @@ def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
 
 
 def _float(value: Any) -> float:
-    return float(value) if _is_number(value) else math.nan
+    return float(value) if is_number(value) else math.nan
 
 
 def steady_force_error(steady: Mapping[str, Any]) -> float:

@@ -78,6 +78,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
+
 from zenoh_teleop.common.arm.ft_sensor import STANDARD_GRAVITY_W, ToolLoad, compensate_tool_weight
 from zenoh_teleop.common.arm.hybrid_control import (
     HybridForceMotionController,

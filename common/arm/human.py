@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Final, Literal
 
 import numpy as np
+
 from zenoh_teleop.common.arm.skeleton import Capsule
 
 WIRE_VERSION: Final = 1

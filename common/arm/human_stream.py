@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 import msgpack
+
 from zenoh_teleop.common.arm.human import HumanSkeleton, HumanSkeletonError, ScriptedHuman
 from zenoh_teleop.common.arm.skeleton import Capsule
 from zenoh_teleop.common.config import ConfigError, HumanConfig

@@ -34,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from zenoh_teleop.common.arm.motion_control import (
     ArmState,
     InverseDynamicsConfig,

@@ -51,6 +51,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+
 from zenoh_teleop.common.arm.trajectory import FrameState, all_finite
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array, cross

@@ -50,6 +50,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import lapack
+
 from zenoh_teleop.common.arm.trajectory import FrameState, all_finite, unit
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array

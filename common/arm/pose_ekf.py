@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import lapack
+
 from zenoh_teleop.common.math.checks import in_range, range_text
 from zenoh_teleop.common.math.geometry import Array, inverse, make_pose
 from zenoh_teleop.common.math.quaternion import (

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
 from zenoh_teleop.common.math.checks import in_range, is_finite_real, range_text
 
 Array = NDArray[np.float64]

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array, make_pose
 from zenoh_teleop.common.math.quaternion import quat_from_matrix, quat_multiply, quat_to_matrix

@@ -24,6 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.coupling import (
     ChannelSample,
     CouplingGains,

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.control import BilateralController, RobotState, damping_warnings
 from zenoh_teleop.common.bilateral.messages import StateDecoder, StateMessage, encode
 from zenoh_teleop.common.bilateral.models import Wrench

@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from zenoh_teleop.common.config import EnvironmentConfig, OperatorConfig, Scenario
 from zenoh_teleop.common.math.geometry import Array
 

@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from zenoh_teleop.common.math.geometry import Array
 
 MODES = ("engaged", "hold", "align")

@@ -18,6 +18,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+
 from zenoh_teleop.common.math.geometry import Array, hat, so3_log
 
 Vec3 = tuple[float, float, float]

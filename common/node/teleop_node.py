@@ -15,79 +15,27 @@ estimate and the newest peer state; add the external wrench; step the physics
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from typing import Any, Protocol
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.control import RobotState
 from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
-from zenoh_teleop.common.bilateral.messages import StateDecoder, StateMessage
 from zenoh_teleop.common.bilateral.models import Wrench
-from zenoh_teleop.common.bilateral.safety import CouplingSupervisor
-from zenoh_teleop.common.bilateral.stability import Verdict
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.math.geometry import Array, pose_from_rotvec, so3_log
+from zenoh_teleop.common.node.base import (
+    CameraSnapshot,
+    EndpointNode,
+    ExternalWrench,
+    FeatureSource,
+    NodeCounters,
+    RobotWorld,
+    TelemetrySink,
+)
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 from zenoh_teleop.common.vision.observer import VisualMotionObserver
-
-TelemetrySink = Callable[[dict[str, Any]], None]
-
-
-class ExternalWrench(Protocol):
-    """What acts on the robot from outside the controller (operator or environment)."""
-
-    def wrench(self, t_s: float, g_co_true: Array, V_true: Array) -> Wrench: ...
-
-
-class FeatureSource(Protocol):
-    """A camera: features of the target for the true relative pose at time ``t_s``.
-
-    ``camera`` is the intrinsics the observer is given and ``points_o`` (n, 3) the target
-    points that ``FeatureFrame.ids`` index; a source with images also has ``last_image``.
-    """
-
-    camera: PinholeCamera
-    points_o: Array
-
-    def capture(self, g_co_true: Array, t_s: float) -> FeatureFrame: ...
-
-
-class RobotWorld(Protocol):
-    """The part of a simulated world a node uses (see ``zenoh_teleop.common.sim.quadrotor``)."""
-
-    @property
-    def time_s(self) -> float: ...
-
-    def relative_pose(self) -> Array: ...
-
-    def body_velocity(self) -> Array: ...
-
-    def apply_body_wrench(self, force_b: Array, torque_b: Array) -> None: ...
-
-    def step(self, n: int = 1) -> None: ...
-
-    def close(self) -> None: ...
-
-
-@dataclass(frozen=True)
-class CameraSnapshot:
-    """One camera frame kept for the run's pictures: image, detected and predicted pixels."""
-
-    t_s: float
-    image: Array
-    detected_px: Array
-    predicted_px: Array
-
-
-@dataclass
-class NodeCounters:
-    """Per-node counts (messages sent and received are the endpoint's)."""
-
-    ticks: int = 0
-    frames: int = 0
-    frames_without_features: int = 0
 
 
 def initial_pose(scenario: Scenario, role: str) -> Array:
@@ -107,88 +55,6 @@ def target_points(scenario: Scenario) -> Array:
 def make_camera(scenario: Scenario) -> PinholeCamera:
     cam = scenario.camera
     return PinholeCamera.from_fov(cam.width, cam.height, cam.vertical_fov_deg)
-
-
-class EndpointNode(ABC):
-    """What every node kind (quadrotor here, arm in ``slave.arm_node``) offers its runtimes.
-
-    The runtimes read ``decoder``, ``supervisor``, ``verdict``, ``warnings``, ``counters`` and
-    ``status_p_co``, set ``peer_alive`` and ``incarnation``, and call :meth:`deliver`,
-    :meth:`tick` and :meth:`close`; a node kind provides the abstract members and ``endpoint``.
-    """
-
-    role: str
-    peer_role: str
-    dt_s: float  # control period (s)
-    endpoint: CouplingEndpoint
-    counters: NodeCounters
-    camera_snapshots: list[CameraSnapshot]
-
-    @property
-    @abstractmethod
-    def t_s(self) -> float:
-        """Node (simulated) time (s)."""
-
-    @property
-    @abstractmethod
-    def status_p_co(self) -> Array:
-        """The node's position in channel form (``p_co``, m), for status lines."""
-
-    @abstractmethod
-    def tick(self) -> bytes:
-        """One control period; returns the encoded outgoing state message."""
-
-    @abstractmethod
-    def close(self) -> None:
-        """Release the node's world (and any helper process)."""
-
-    @property
-    def decoder(self) -> StateDecoder:
-        return self.endpoint.decoder
-
-    @property
-    def supervisor(self) -> CouplingSupervisor:
-        return self.endpoint.supervisor
-
-    @property
-    def verdict(self) -> Verdict:
-        return self.endpoint.verdict
-
-    @property
-    def warnings(self) -> list[str]:
-        return self.endpoint.warnings
-
-    @property
-    def peer_alive(self) -> bool:
-        return self.endpoint.peer_alive
-
-    @peer_alive.setter
-    def peer_alive(self, alive: bool) -> None:
-        self.endpoint.peer_alive = alive
-
-    @property
-    def incarnation(self) -> int:
-        return self.endpoint.incarnation
-
-    @incarnation.setter
-    def incarnation(self, inc: int) -> None:
-        self.endpoint.incarnation = inc
-
-    def report_extra(self) -> dict[str, object]:
-        """Node-kind specific entries of ``telemetry/<role>.json`` (none by default)."""
-        return {}
-
-    def side_inputs(self) -> Mapping[str, Callable[[object, float], object]]:
-        """Streams besides the peer's state: name -> handler(payload, receive time s); the
-        real-time runtime subscribes ``teleop/<sid>/<name>`` for each. None by default."""
-        return {}
-
-    def deliver(self, payload: object, recv_wall_s: float) -> StateMessage | None:
-        """Hand a received payload to the node; bad or stale messages are counted and dropped.
-
-        Returns the accepted message (it becomes the newest peer state), or None.
-        """
-        return self.endpoint.deliver(payload, recv_wall_s)
 
 
 class TeleopNode(EndpointNode):

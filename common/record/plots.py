@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
 from zenoh_teleop.common.record.telemetry import TelemetryLog, read_telemetry
 
 if TYPE_CHECKING:

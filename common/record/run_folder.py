@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import tomli_w
+
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.record.summary import to_json_ready
 
@@ -58,7 +59,7 @@ def write_camera_pictures(out: Path, role: str, snapshots: Sequence[Any]) -> Pat
     points drawn over them; None when the node kept no frame (analytic camera)."""
     if not snapshots:
         return None
-    from zenoh_teleop.common.sim.rendered_camera import draw_overlay, save_snapshots
+    from zenoh_teleop.common.record.camera_pictures import draw_overlay, save_snapshots
 
     images = [draw_overlay(s.image, s.detected_px, s.predicted_px) for s in snapshots]
     path = out / "plots" / f"camera_{role}.png"

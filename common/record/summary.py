@@ -19,9 +19,11 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.models import rest_pose
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.math.geometry import Array
+from zenoh_teleop.common.math.stats import median_p99_dict
 from zenoh_teleop.common.record.telemetry import TelemetryLog
 
 SUMMARY_VERSION = 1
@@ -110,10 +112,7 @@ def arm_summary(scenario: Scenario, master: TelemetryLog, slave: TelemetryLog) -
         "surface_normal_err_deg": math.degrees(float(_mean(slave, "surface_normal_err_rad", ms))),
         "min_human_distance_m": float(finite.min()) if finite.size else math.nan,
         "avoidance_active_frac": float(np.mean(np.asarray(slave.columns["avoidance_active"]))),
-        "controller_step_us": {
-            "median": float(np.median(step_us)) if step_us.size else math.nan,
-            "p99": float(np.percentile(step_us, 99)) if step_us.size else math.nan,
-        },
+        "controller_step_us": median_p99_dict(step_us),
     }
 
 
@@ -205,10 +204,7 @@ def channel_energy(master: TelemetryLog, slave: TelemetryLog) -> dict[str, Any]:
 def delay_stats_ms(log: TelemetryLog) -> dict[str, float]:
     """Median and p99 of the measured peer delay column, ms (finite values only)."""
     d = np.asarray(log.columns.get("peer_delay_s", np.zeros(0)), dtype=float)
-    d = d[np.isfinite(d)] * 1e3
-    if d.size == 0:
-        return {"median": math.nan, "p99": math.nan}
-    return {"median": float(np.median(d)), "p99": float(np.percentile(d, 99))}
+    return median_p99_dict(d[np.isfinite(d)], scale=1e3)
 
 
 def build_summary(

@@ -29,7 +29,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from zenoh_teleop.common.app.sweep import GridAxis, format_value
+
+from zenoh_teleop.common.config.grid import GridAxis, format_value
 from zenoh_teleop.common.record.plots import DPI
 
 if TYPE_CHECKING:

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import zenoh
+
 from zenoh_teleop.common.arm.human_stream import ScriptedHumanSource
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.runtime.rate import RateLoop

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from zenoh_teleop.common.bilateral.stability import Verdict
 from zenoh_teleop.common.config import Scenario
-from zenoh_teleop.common.node.teleop_node import EndpointNode, TelemetrySink
+from zenoh_teleop.common.node.base import EndpointNode, TelemetrySink
 from zenoh_teleop.common.record.telemetry import TelemetryWriter
 from zenoh_teleop.netem.delay_line import DelayLine
 from zenoh_teleop.netem.link_spec import link_specs

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import ctypes
 import json
-import math
 import signal
 import sys
 import threading
@@ -40,10 +39,10 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import numpy as np
 from zenoh_teleop.common.bilateral.messages import new_incarnation
 from zenoh_teleop.common.config import Scenario
-from zenoh_teleop.common.node.teleop_node import EndpointNode
+from zenoh_teleop.common.math.stats import median_p99_dict
+from zenoh_teleop.common.node.base import EndpointNode
 from zenoh_teleop.common.record.telemetry import TelemetryWriter
 from zenoh_teleop.common.runtime.rate import RateLoop
 from zenoh_teleop.common.transport.commands import RateLimitedLog, decode_command
@@ -117,10 +116,7 @@ class StopFlag(threading.Event):
 
 
 def _delay_stats_ms(delays_s: list[float]) -> dict[str, float]:
-    if not delays_s:
-        return {"median": math.nan, "p99": math.nan, "count": 0}
-    a = np.asarray(delays_s) * 1e3
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "count": int(a.size)}
+    return {**median_p99_dict(delays_s, scale=1e3), "count": len(delays_s)}
 
 
 def run_node_process(

@@ -56,6 +56,7 @@ from types import TracebackType
 
 import numpy as np
 from numpy.typing import NDArray
+
 from zenoh_teleop.common.arm.ft_sensor import FtNoise, ToolLoad
 from zenoh_teleop.common.math.checks import in_range, is_finite_real
 from zenoh_teleop.common.math.geometry import Array, cross, inverse, make_pose, rotz, so3_exp

@@ -74,7 +74,9 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+
 from zenoh_teleop.common.math.geometry import Array, make_pose, rotz
+from zenoh_teleop.common.math.stats import median_p99
 from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
 from zenoh_teleop.common.sim.rendered_camera import (
     MIN_FEATURE_POINTS,
@@ -456,9 +458,7 @@ class WorkerFeatureSource:
         the time capture waited for a frame, over the recent frames."""
         out: dict[str, float] = {}
         for name, samples in self._times.items():
-            a = np.asarray(samples, dtype=float)
-            out[f"{name}_median_ms"] = float(np.median(a)) if a.size else math.nan
-            out[f"{name}_p99_ms"] = float(np.percentile(a, 99)) if a.size else math.nan
+            out[f"{name}_median_ms"], out[f"{name}_p99_ms"] = median_p99(samples)
         return out
 
     def close(self) -> None:

@@ -8,6 +8,7 @@ image are not seen; Gaussian pixel noise (std ``noise_px``) is added to the rest
 from __future__ import annotations
 
 import numpy as np
+
 from zenoh_teleop.common.math.geometry import Array
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 

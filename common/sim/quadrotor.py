@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from types import TracebackType
 
 import numpy as np
+
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, rotz
 from zenoh_teleop.common.sim.quiet import silenced_c_output

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import zenoh
+
 from zenoh_teleop.common.bilateral.messages import new_incarnation
 
 MODES = ("peer", "client", "router")

@@ -36,6 +36,7 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+
 from zenoh_teleop.common.math.geometry import Array, make_pose
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 from zenoh_teleop.common.vision.markers import CORNERS_PER_MARKER, MarkerLayout, dictionary_bits

@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from zenoh_teleop.common.math.geometry import Array, adjoint_apply, inverse, se3_exp, so3_log
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 

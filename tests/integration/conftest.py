@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.app.launcher import teleop_command
 from zenoh_teleop.common.record.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
 from zenoh_teleop.common.transport.net import free_tcp_port

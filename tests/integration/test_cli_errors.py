@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import pytest
+
 from zenoh_teleop.common.config import list_scenarios
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib

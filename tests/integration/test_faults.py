@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.bilateral.safety import default_peer_timeout_s
 from zenoh_teleop.common.config import load_scenario
 from zenoh_teleop.common.record.telemetry import TelemetryLog

@@ -37,6 +37,7 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+
 from zenoh_teleop.common.bilateral.messages import Rejection
 from zenoh_teleop.common.record.telemetry import TelemetryLog
 from zenoh_teleop.common.runtime.realtime import status_key

@@ -22,6 +22,7 @@ from typing import Any
 
 import pytest
 import zenoh
+
 from zenoh_teleop.common.runtime.realtime import status_key
 from zenoh_teleop.common.transport.net import (
     LivelinessWatch,

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pytest
+
 from zenoh_teleop.common.app.sweep import add_sweep_arguments, build_plan, run_sweep_command
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib

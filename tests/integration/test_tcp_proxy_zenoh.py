@@ -30,6 +30,7 @@ from contextlib import ExitStack
 
 import pytest
 import zenoh
+
 from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
     Mailbox,

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.record.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib

@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 import zenoh
+
 from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
     Mailbox,

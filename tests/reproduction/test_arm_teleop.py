@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 
 import pytest
+
 from zenoh_teleop.common.app.run_simtime import run_simtime
 from zenoh_teleop.common.config import load_scenario
 

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.app.run_simtime import run_simtime
 from zenoh_teleop.common.app.sweep import point_id
 from zenoh_teleop.common.config import load_scenario

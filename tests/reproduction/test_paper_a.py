@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.app.cli import main as teleop
 from zenoh_teleop.common.app.run_simtime import run_simtime
 from zenoh_teleop.common.config import load_scenario

@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.arm.controller import ArmControllerSpec
 from zenoh_teleop.common.arm.human import ScriptedHuman
 from zenoh_teleop.common.arm.skeleton import AvoidanceSpec

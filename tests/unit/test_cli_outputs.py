@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+
 from zenoh_teleop.common.app.cli import main as teleop
 from zenoh_teleop.common.record.run_folder import read_summary
 

@@ -30,6 +30,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.coupling.energy import PortEnergy
 from zenoh_teleop.common.math.geometry import Array
 

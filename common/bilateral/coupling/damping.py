@@ -45,6 +45,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.coupling.base import ChannelSample, CouplingGains, CouplingLaw
 from zenoh_teleop.common.math.geometry import Array
 

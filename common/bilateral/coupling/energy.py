@@ -25,6 +25,7 @@ from collections import deque
 from collections.abc import Mapping
 
 import numpy as np
+
 from zenoh_teleop.common.math.geometry import Array
 
 

@@ -12,6 +12,7 @@ energy into the robots (see tests/unit/common/coupling). Kept as the reference a
 from __future__ import annotations
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.coupling.base import ChannelSample, CouplingGains, CouplingLaw
 from zenoh_teleop.common.math.geometry import Array
 

@@ -43,6 +43,7 @@ order of magnitude below the P+d bound) makes it settle.
 from __future__ import annotations
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.coupling.base import ChannelSample, CouplingGains, CouplingLaw
 from zenoh_teleop.common.math.geometry import Array
 

@@ -43,6 +43,7 @@ variable delay or loss; use ``popc`` on such links.
 from __future__ import annotations
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.coupling.base import (
     ChannelSample,
     CouplingGains,

@@ -2,7 +2,7 @@
 
 Each module is imported in a fresh interpreter (the test process itself has imported plenty),
 which then reports which forbidden top-level packages ended up in ``sys.modules``.
-Add new pure modules to PURE_MODULES; modules not written yet are skipped, except REQUIRED ones.
+Add new pure modules to PURE_MODULES; a listed module that does not exist fails the test.
 """
 
 from __future__ import annotations
@@ -43,9 +43,10 @@ PURE_MODULES: tuple[str, ...] = (
     "zenoh_teleop.common.bilateral.endpoint",
     "zenoh_teleop.netem.policy",
     "zenoh_teleop.netem.delay_line",
-)
-REQUIRED_MODULES: frozenset[str] = frozenset(
-    {"zenoh_teleop.common.math.geometry", "zenoh_teleop.common.vision.camera"}
+    "zenoh_teleop.netem.link_spec",
+    "zenoh_teleop.common.math.checks",
+    "zenoh_teleop.common.math.stats",
+    "zenoh_teleop.common.config.grid",
 )
 FORBIDDEN_PACKAGES: tuple[str, ...] = ("pybullet", "zenoh", "cv2", "matplotlib")
 
@@ -85,16 +86,12 @@ def _present(name: str) -> bool:
 
 @pytest.mark.parametrize("module", PURE_MODULES)
 def test_pure_module_imports_no_heavy_dependency(module: str) -> None:
-    if not _present(module):
-        assert module not in REQUIRED_MODULES, f"{module} is required but missing"
-        pytest.skip(f"{module} not written yet")
+    assert _present(module), f"{module} is listed as pure but does not exist"
     assert forbidden_after_import([module], FORBIDDEN_PACKAGES) == []
 
 
 def test_all_pure_modules_together_import_no_heavy_dependency() -> None:
-    present = [m for m in PURE_MODULES if _present(m)]
-    assert set(present) >= REQUIRED_MODULES
-    assert forbidden_after_import(present, FORBIDDEN_PACKAGES) == []
+    assert forbidden_after_import(list(PURE_MODULES), FORBIDDEN_PACKAGES) == []
 
 
 def test_probe_detects_a_forbidden_import() -> None:

@@ -7,6 +7,7 @@ import math
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from zenoh_teleop.netem.delay_line import DelayLine
 
 

@@ -15,6 +15,7 @@ import textwrap
 from collections.abc import Sequence
 
 import pytest
+
 from zenoh_teleop.netem.kernel_netem import (
     DEFAULT_SUBNET,
     KernelNetemError,

@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.special import ndtri
+
 from zenoh_teleop.netem.delay_line import DelayLine
 from zenoh_teleop.netem.policy import LinkCounters, LinkDirectionSpec, LinkPolicy, LinkSpecError
 

@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable, Iterator
 
 import pytest
+
 from zenoh_teleop.netem.policy import LinkDirectionSpec, LinkSpecError
 from zenoh_teleop.netem.tcp_proxy import (
     ControlError,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from zenoh_teleop.common.config import load_scenario
 from zenoh_teleop.slave.arm_node import build_arm_slave
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from zenoh_teleop.slave.arm_task import ArmTaskError, bench_arm_tick
 
 

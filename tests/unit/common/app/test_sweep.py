@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.app.sweep import (
     METRIC_COLUMNS,
     GridAxis,

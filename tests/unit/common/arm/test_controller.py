@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.arm.controller import (
     ArmController,
     ArmControllerError,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.arm.ft_sensor import (
     FtNoise,
     FtSensorError,

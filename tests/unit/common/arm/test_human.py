@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from zenoh_teleop.common.arm.human import (
     MAX_SEGMENTS,
     HumanSkeleton,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import msgpack
 import pytest
+
 from zenoh_teleop.common.arm.human_stream import (
     HumanInput,
     ScriptedHumanSource,

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.arm.hybrid_control import (
     ForcePI,
     HybridControlError,

@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.arm.impedance import (
     ImpedanceError,
     ImpedanceFilter,

@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.arm.impedance import ImpedanceFilter, ImpedanceGains
 from zenoh_teleop.common.arm.motion_control import (
     ArmState,

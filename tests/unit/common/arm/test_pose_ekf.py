@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 from numpy.typing import NDArray
+
 from zenoh_teleop.common.arm.pose_ekf import (
     ContactMeasurement,
     ObjectPoseEkf,

@@ -16,6 +16,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy.optimize import minimize
+
 from zenoh_teleop.common.arm.skeleton import (
     AvoidanceSpec,
     Capsule,

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
+
 from zenoh_teleop.common.bilateral.control import (
     AttitudeCoordinationLaw,
     BilateralController,

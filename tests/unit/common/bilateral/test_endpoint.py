@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.control import RobotState
 from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
 from zenoh_teleop.common.bilateral.messages import StateDecoder

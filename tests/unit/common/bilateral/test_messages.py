@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from zenoh_teleop.common.bilateral.messages import (
     MAX_EXTRA_ENTRIES,
     MAX_EXTRA_LIST_LEN,

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.bilateral.models import EnvironmentModel, OperatorModel
 from zenoh_teleop.common.config import EnvironmentConfig, OperatorConfig
 from zenoh_teleop.common.math.geometry import pose_from_rotvec, se3_exp

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.bilateral.safety import CouplingSupervisor, Limits, default_peer_timeout_s
 
 DT = 0.002

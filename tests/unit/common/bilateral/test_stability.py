@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from zenoh_teleop.common.bilateral.stability import StabilityMonitor, Verdict
 from zenoh_teleop.common.config import StabilityConfig
 

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 import tomli_w
+
 from zenoh_teleop.common.config import (
     ConfigError,
     ControlConfig,

@@ -3,6 +3,7 @@
 import math
 
 import pytest
+
 from zenoh_teleop.common.math.checks import in_range, is_finite_real, range_text
 
 

@@ -15,6 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
+
 from zenoh_teleop.common.math.geometry import (
     adjoint,
     adjoint_apply,

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from zenoh_teleop.common.math.geometry import so3_exp, so3_log
 from zenoh_teleop.common.math.quaternion import (
     quat_conjugate,

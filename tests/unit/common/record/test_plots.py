@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.record.plots import DPI, plot_link_delay, plot_run
 from zenoh_teleop.common.record.telemetry import TelemetryWriter, read_telemetry
 

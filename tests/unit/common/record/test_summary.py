@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 from numpy.typing import NDArray
+
 from zenoh_teleop.common.config import Scenario, build_scenario, load_scenario
 from zenoh_teleop.common.record.summary import (
     SUMMARY_VERSION,

@@ -16,6 +16,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.record.telemetry import (
     TelemetryClosedError,
     TelemetryConfigError,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 
 import pytest
+
 from zenoh_teleop.common.runtime.rate import RateConfigError, RateLoop
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pybullet_data
 import pytest
+
 from zenoh_teleop.common.arm.ft_sensor import FtNoise, compensate_tool_weight, transform_wrench
 from zenoh_teleop.common.math.geometry import inverse, make_pose, so3_exp, so3_log
 from zenoh_teleop.common.sim.arm import (

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.app.roles import build_role
 from zenoh_teleop.common.config import load_scenario
 from zenoh_teleop.common.math.geometry import make_pose, rotx, rotz

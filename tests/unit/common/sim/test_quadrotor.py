@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pybullet
 import pytest
+
 from zenoh_teleop.common.math.geometry import inverse, make_pose, rotx, rotz, se3_log
 from zenoh_teleop.common.sim.quadrotor import (
     CAMERA_LINK,

@@ -16,7 +16,9 @@ import cv2
 import numpy as np
 import pybullet
 import pytest
+
 from zenoh_teleop.common.math.geometry import make_pose, pose_from_rotvec, rotz
+from zenoh_teleop.common.record.camera_pictures import draw_overlay, save_snapshots
 from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
 from zenoh_teleop.common.sim.rendered_camera import (
     RenderedCameraSpec,
@@ -24,11 +26,9 @@ from zenoh_teleop.common.sim.rendered_camera import (
     RenderedFeatureSource,
     bench_camera,
     distort_pixels,
-    draw_overlay,
     initial_pose_from_frame,
     intrinsics_from_projection,
     projection_matrix,
-    save_snapshots,
     view_matrix,
 )
 from zenoh_teleop.common.vision.camera import PinholeCamera

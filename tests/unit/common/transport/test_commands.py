@@ -5,6 +5,7 @@ import json
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from zenoh_teleop.common.transport.commands import (
     MAX_COMMAND_BYTES,
     RateLimitedLog,

@@ -9,6 +9,8 @@ import socket
 from pathlib import Path
 
 import pytest
+
+from zenoh_teleop.common.transport import net
 from zenoh_teleop.common.transport.net import (
     NetConfig,
     NetConfigError,
@@ -21,8 +23,6 @@ from zenoh_teleop.common.transport.net import (
     net_state_key,
     state_key,
 )
-
-from zenoh_teleop.common.transport import net
 
 
 def read(config: object, key: str) -> object:

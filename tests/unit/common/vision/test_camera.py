@@ -16,6 +16,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
+
 from zenoh_teleop.common.math.geometry import inverse, make_pose, se3_exp
 from zenoh_teleop.common.vision.camera import PinholeCamera
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.math.geometry import inverse, make_pose, rotx, rotz, so3_log
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 from zenoh_teleop.common.vision.detect import (

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from zenoh_teleop.common.math.geometry import make_pose, rotz
 from zenoh_teleop.common.vision.camera import PinholeCamera
 from zenoh_teleop.common.vision.markers import (

@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 from numpy.typing import NDArray
+
 from zenoh_teleop.common.config import TargetConfig
 from zenoh_teleop.common.math.geometry import (
     adjoint_apply,

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from zenoh_teleop.common.bilateral.coupling import (
     ChannelEnergyMonitor,
     ChannelSample,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.bilateral.control import RobotState
 from zenoh_teleop.common.bilateral.coupling import (
     LAW_NAMES,

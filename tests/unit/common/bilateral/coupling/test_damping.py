@@ -11,6 +11,7 @@ from types import ModuleType
 from typing import Any
 
 import pytest
+
 from zenoh_teleop.common.bilateral.coupling import (
     CouplingGains,
     check_damping_condition,

@@ -6,6 +6,7 @@ from types import ModuleType
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.bilateral.coupling import ChannelSample, CouplingGains, PaperLaw
 
 

@@ -6,6 +6,7 @@ from types import ModuleType
 from typing import Any
 
 import pytest
+
 from zenoh_teleop.common.bilateral.coupling import CouplingGains
 
 SIM1 = CouplingGains(K_p=30.0, K_v=10.0)  # the published law: no local damping

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.bilateral.coupling import (
     ChannelSample,
     CouplingGains,

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from zenoh_teleop.common.bilateral.coupling import CouplingGains
 
 WAVE = CouplingGains(K_p=30.0, K_v=10.0, wave_b=10.0, drift_gain=0.5)
