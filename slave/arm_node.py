@@ -42,7 +42,6 @@ from zenoh_teleop.common.arm.controller import (
     ArmControllerSpec,
     ArmSensing,
     ArmSensingInfo,
-    rotation_quaternion,
 )
 from zenoh_teleop.common.arm.ft_sensor import FtNoise
 from zenoh_teleop.common.arm.human_stream import HumanInput
@@ -54,6 +53,7 @@ from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import ConfigError, Scenario
 from zenoh_teleop.common.math.geometry import Array, rotx
+from zenoh_teleop.common.math.quaternion import quat_from_matrix
 from zenoh_teleop.common.node.base import (
     CameraSnapshot,
     EndpointNode,
@@ -179,7 +179,7 @@ class ArmSlaveNode(EndpointNode):
         )
         # hold the start orientation relative to the surface; start at home
         R_ot = g_wo0[:3, :3].T @ w.tool_pose()[:3, :3]
-        self.reference = FrameState(self._home_o, rotation_quaternion(R_ot))
+        self.reference = FrameState(self._home_o, quat_from_matrix(R_ot))
         self.human = HumanInput()
         self.counters = NodeCounters()
         self.camera_snapshots: list[CameraSnapshot] = []

@@ -110,7 +110,12 @@ from zenoh_teleop.common.arm.skeleton import (
 from zenoh_teleop.common.arm.trajectory import FrameState, ObjectFramePlan, all_finite, unit
 from zenoh_teleop.common.math.checks import in_range, is_finite_real, range_text
 from zenoh_teleop.common.math.geometry import Array, cross
-from zenoh_teleop.common.math.quaternion import quat_multiply_tuple, quat_rotation_tuple, unit_tuple
+from zenoh_teleop.common.math.quaternion import (
+    quat_from_matrix,
+    quat_multiply_tuple,
+    quat_rotation_tuple,
+    unit_tuple,
+)
 from zenoh_teleop.common.vision.camera import PinholeCamera
 
 Estimator = Literal["vision", "fused", "fixed"]
@@ -365,7 +370,7 @@ def object_to_world(state_o: FrameState, g_wo: Array, q_wo: Array | None = None)
     """A frame given in the (static) object frame, expressed in the world through ``g_wo``
     (``q_wo``: its rotation's quaternion, if the caller has it)."""
     R = g_wo[:3, :3]
-    q = rotation_quaternion(R) if q_wo is None else q_wo
+    q = quat_from_matrix(R) if q_wo is None else q_wo
     # one product for the five vectors; each row is a fresh contiguous vector
     rows = np.array([state_o.p, state_o.v, state_o.omega, state_o.a, state_o.alpha]) @ R.T
     return FrameState.unchecked(
@@ -386,30 +391,6 @@ def plan_to_world(plan: ObjectFramePlan, t_s: float, g_wo: Array, q_wo: Array) -
     zero = np.zeros(3)
     q = np.array(unit_tuple(quat_multiply_tuple(q_wo.tolist(), plan.q_ot.tolist())))
     return FrameState.unchecked(rows[0] + g_wo[:3, 3], q, rows[1], zero, rows[2], zero)
-
-
-def rotation_quaternion(R: Array) -> Array:
-    """Unit quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix, Shepperd's method: the
-    same result as :func:`common.math.quaternion.quat_from_matrix` without its matrix logarithm
-    (this runs every control tick)."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=float)[:3, :3].tolist()
-    trace = m00 + m11 + m22
-    # divide by the largest of the four candidates: no cancellation near any half turn
-    if trace >= m00 and trace >= m11 and trace >= m22:
-        s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
-        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
-    elif m00 >= m11 and m00 >= m22:
-        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
-        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
-    elif m11 >= m22:
-        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 0.0))
-        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 0.0))
-        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
-    if q[0] < 0.0:
-        q = (-q[0], -q[1], -q[2], -q[3])
-    return np.array(unit_tuple(q))
 
 
 class ContactDetector:
@@ -774,7 +755,7 @@ class ArmController:
         # torque, and is then reported by the validating constructor below
         B, jdot_qdot = world.mass_matrix(), world.jdot_qdot()
         n = world.bias_torques() + self.info.joint_damping_nms * qdot
-        q_t = rotation_quaternion(g_wt[:3, :3])
+        q_t = quat_from_matrix(g_wt[:3, :3])
         arm = ArmState.unchecked(qdot, B, J, jdot_qdot, n, g_wt[:3, 3], q_t)
         compliant = self.impedance.step(dt, planned, h_w, wrench_extra)
         tau = self.motion.torque(compliant, arm, qdot_ref=qdot_ref, wrench_measured=h_w)

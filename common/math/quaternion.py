@@ -5,6 +5,9 @@ Hamilton product, and ``q`` represents the rotation ``R(q)`` that maps body coor
 world coordinates (``R_ab`` for ``q_ab``, like ``common.math.geometry``). ``q`` and ``-q`` are the
 same rotation; :func:`quat_error` picks the short way round.
 
+PyBullet's ``[x, y, z, w]`` order appears only at the simulator's API, through
+:func:`quat_to_xyzw` and :func:`quat_from_xyzw`.
+
 The ``*_tuple`` functions are the same operations on plain float tuples: the per-tick control
 code (1 kHz) works on 3- and 4-vectors in Python floats, where a numpy call costs more than
 the arithmetic.
@@ -19,7 +22,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from zenoh_teleop.common.math.geometry import Array, hat, so3_log
+from zenoh_teleop.common.math.geometry import Array, hat
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -82,14 +85,45 @@ def quat_conjugate(q: Array) -> Array:
     return np.array([q[0], -q[1], -q[2], -q[3]], dtype=float)
 
 
-def quat_to_matrix(q: Array) -> Array:
+def quat_to_matrix(q: Array | Sequence[float]) -> Array:
     """Rotation matrix ``R(q)`` of a unit quaternion (normalised first)."""
     return np.array(quat_rotation_tuple(_floats(q))).reshape(3, 3)
 
 
 def quat_from_matrix(R: Array) -> Array:
-    """Unit quaternion with ``w >= 0`` of a rotation matrix (via the rotation vector)."""
-    return quat_from_rotvec(so3_log(np.asarray(R, dtype=float)))
+    """Unit quaternion ``[w, x, y, z]`` (``w >= 0``) of a rotation matrix (Shepperd's method:
+    it divides by the largest of the four candidates, so no cancellation near any half turn)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=float)[:3, :3].tolist()
+    trace = m00 + m11 + m22
+    # divide by the largest of the four candidates: no cancellation near any half turn
+    if trace >= m00 and trace >= m11 and trace >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 >= m11 and m00 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 0.0))
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 0.0))
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    if q[0] < 0.0:
+        q = (-q[0], -q[1], -q[2], -q[3])
+    return np.array(unit_tuple(q))
+
+
+def quat_to_xyzw(q: Array | Sequence[float]) -> list[float]:
+    """PyBullet's ``[x, y, z, w]`` order of a scalar-first quaternion (the only other order
+    used anywhere: at the simulator's API)."""
+    w, x, y, z = _floats(q)
+    return [x, y, z, w]
+
+
+def quat_from_xyzw(q_xyzw: Sequence[float]) -> Quat:
+    """Scalar-first ``(w, x, y, z)`` of a quaternion in PyBullet's ``[x, y, z, w]`` order."""
+    x, y, z, w = (float(v) for v in q_xyzw)
+    return (w, x, y, z)
 
 
 def quat_from_rotvec(zeta: Array) -> Array:

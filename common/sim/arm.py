@@ -60,6 +60,14 @@ from numpy.typing import NDArray
 from zenoh_teleop.common.arm.ft_sensor import FtNoise, ToolLoad
 from zenoh_teleop.common.math.checks import in_range, is_finite_real
 from zenoh_teleop.common.math.geometry import Array, cross, inverse, make_pose, rotz, so3_exp
+from zenoh_teleop.common.math.quaternion import (
+    Rows3x3,
+    quat_from_rotvec,
+    quat_from_xyzw,
+    quat_rotation_tuple,
+    quat_to_matrix,
+    quat_to_xyzw,
+)
 from zenoh_teleop.common.sim.arm_assets import (
     IIWA_RELATIVE_PATH,
     arm_urdf_text,
@@ -75,7 +83,7 @@ with silenced_c_output():  # PyBullet prints a build banner when imported
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
-Rows3x3 = tuple[float, float, float, float, float, float, float, float, float]
+
 
 ROBOTS = ("kuka_iiwa",)
 DOF = 7
@@ -375,31 +383,6 @@ class ContactState:
     other_links_touching: int
 
 
-def _rotation_rows(x: float, y: float, z: float, w: float) -> Rows3x3:
-    """Row-major rotation matrix of a unit quaternion in PyBullet's (x, y, z, w) order."""
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
-    return (
-        1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
-        2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
-        2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy),
-    )  # fmt: skip
-
-
-def _rotation_from_quaternion(x: float, y: float, z: float, w: float) -> Array:
-    """Rotation matrix of a unit quaternion in PyBullet's (x, y, z, w) order."""
-    return np.array(_rotation_rows(x, y, z, w)).reshape(3, 3)
-
-
-def _quaternion_xyzw(rotvec: Sequence[float]) -> list[float]:
-    """PyBullet (x, y, z, w) quaternion of a rotation vector (rad)."""
-    theta = math.sqrt(sum(v * v for v in rotvec))
-    if theta < 1e-12:
-        return [0.0, 0.0, 0.0, 1.0]
-    s = math.sin(0.5 * theta) / theta
-    return [s * rotvec[0], s * rotvec[1], s * rotvec[2], math.cos(0.5 * theta)]
-
-
 class ArmWorld:
     """A PyBullet DIRECT world with the arm, its tool and F/T sensor, the surface and the camera.
 
@@ -542,7 +525,9 @@ class ArmWorld:
                 baseCollisionShapeIndex=collision,
                 baseVisualShapeIndex=visual,
                 basePosition=list(s.position_m),
-                baseOrientation=_quaternion_xyzw(self._spec.surface.rotvec_rad),
+                baseOrientation=quat_to_xyzw(
+                    quat_from_rotvec(np.asarray(self._spec.surface.rotvec_rad))
+                ),
             )
         )
         c.changeDynamics(
@@ -573,7 +558,9 @@ class ArmWorld:
                 baseCollisionShapeIndex=-1,
                 baseVisualShapeIndex=visual,
                 basePosition=list(self._spec.surface.position_m),
-                baseOrientation=_quaternion_xyzw(self._spec.surface.rotvec_rad),
+                baseOrientation=quat_to_xyzw(
+                    quat_from_rotvec(np.asarray(self._spec.surface.rotvec_rad))
+                ),
             )
         )
 
@@ -730,7 +717,7 @@ class ArmWorld:
             self._check_open()
             ls = self._link_state()
             x, y, z = ls[0]
-            self._com = ((x, y, z), _rotation_rows(*ls[1]))
+            self._com = ((x, y, z), quat_rotation_tuple(quat_from_xyzw(ls[1])))
         return self._com
 
     def _tool_axis_pose(self, offset_m: float) -> Array:
@@ -760,7 +747,7 @@ class ArmWorld:
         def compute() -> Array:
             self._check_open()
             ls = self._link_velocity_state()
-            R = _rotation_from_quaternion(*ls[1])
+            R = quat_to_matrix(quat_from_xyzw(ls[1]))
             w = np.array(ls[7])
             return np.concatenate([np.array(ls[6]) + cross(w, self._com_to_tip * R[:, 2]), w])
 
@@ -918,8 +905,8 @@ class ArmWorld:
         ls = c.getLinkState(self._robot_id, int(link_index), computeForwardKinematics=1)
         # the link frame from the (double) centre-of-mass frame and the local inertial frame:
         # p_link = R_lc R_wcᵀ (p - c) + p_lc
-        R_wc = _rotation_from_quaternion(*ls[1])
-        R_lc = _rotation_from_quaternion(*ls[3])
+        R_wc = quat_to_matrix(quat_from_xyzw(ls[1]))
+        R_lc = quat_to_matrix(quat_from_xyzw(ls[3]))
         local = R_lc @ (R_wc.T @ (p - np.array(ls[0]))) + np.array(ls[2])
         lin, _ = c.calculateJacobian(
             self._robot_id, int(link_index), local.tolist(), self._joint_lists()[0],

@@ -73,6 +73,7 @@ from numpy.typing import NDArray
 
 from zenoh_teleop.common.math.checks import in_range, is_finite_real
 from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, rotz
+from zenoh_teleop.common.math.quaternion import quat_from_matrix, quat_to_xyzw
 from zenoh_teleop.common.math.stats import median_p99
 from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
 from zenoh_teleop.common.sim.quiet import silenced_c_output
@@ -291,7 +292,7 @@ def _add_markers(
 ) -> list[int]:
     """One static body per marker, posed at the object frame; returns their body ids."""
     position = [float(v) for v in g_wo[:3, 3]]
-    orientation = _quaternion(g_wo[:3, :3])
+    orientation = quat_to_xyzw(quat_from_matrix(g_wo[:3, :3]))
     bodies = []
     with tempfile.TemporaryDirectory(prefix="teleop-markers-") as tmp:
         folder = Path(tmp)
@@ -335,28 +336,9 @@ def _add_floor(client: Any, g_wo: Array, visible: bool) -> int:
             baseCollisionShapeIndex=-1,
             baseVisualShapeIndex=shape,
             basePosition=[float(v) for v in centre],
-            baseOrientation=_quaternion(g_wo[:3, :3]),
+            baseOrientation=quat_to_xyzw(quat_from_matrix(g_wo[:3, :3])),
         )
     )
-
-
-def _quaternion(R: Array) -> list[float]:
-    """Quaternion [x, y, z, w] of a rotation matrix (Shepperd's method)."""
-    m = np.asarray(R, dtype=float)
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    if trace > 0.0:
-        s = 2.0 * math.sqrt(1.0 + trace)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
-    else:
-        i = int(np.argmax(np.diag(m)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * math.sqrt(max(1.0 + m[i, i] - m[j, j] - m[k, k], 1e-300))
-        v = [0.0, 0.0, 0.0]
-        v[i] = s / 4
-        v[j] = (m[j, i] + m[i, j]) / s
-        v[k] = (m[k, i] + m[i, k]) / s
-        q = [*v, (m[k, j] - m[j, k]) / s]
-    return [float(c) for c in q]
 
 
 # ------------------------------------------------------------------ the feature source

@@ -30,7 +30,6 @@ from zenoh_teleop.common.arm.controller import (
     contact_wrench_world,
     object_to_world,
     plan_to_world,
-    rotation_quaternion,
 )
 from zenoh_teleop.common.arm.ft_sensor import ToolLoad, tool_weight_wrench, transform_wrench
 from zenoh_teleop.common.arm.impedance import ImpedanceGains
@@ -193,18 +192,6 @@ def test_sensing_info_rejects_bad_arrays() -> None:
 
 
 # -- pure helpers ------------------------------------------------------------------------------
-
-
-def test_rotation_quaternion_equals_the_logarithm_route_everywhere() -> None:
-    rng = np.random.default_rng(3)
-    for k in range(2000):
-        axis = rng.normal(size=3)
-        axis /= np.linalg.norm(axis)
-        angle = math.pi * (1.0 - 1e-9 * rng.uniform()) if k % 3 == 0 else rng.uniform(0, math.pi)
-        R = so3_exp(angle * axis)
-        a, b = rotation_quaternion(R), quat_from_matrix(R)
-        assert min(np.abs(a - b).max(), np.abs(a + b).max()) < 1e-12
-        assert a[0] >= 0.0
 
 
 def test_contact_wrench_is_the_environment_wrench_about_the_tip_in_world_axes() -> None:

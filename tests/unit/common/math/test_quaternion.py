@@ -1,5 +1,7 @@
 """Unit quaternions: agreement with the SO(3) functions of zenoh_teleop.common.math.geometry."""
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -86,3 +88,27 @@ def test_rotation_of_a_zero_quaternion_is_an_error():
         quat_rotation_tuple((0.0, 0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="norm"):
         quat_to_matrix(np.zeros(4))
+
+
+def test_quat_from_matrix_equals_the_logarithm_route_everywhere() -> None:
+    """Shepperd's method agrees with ``quat_from_rotvec(so3_log(R))``, also near half turns."""
+    from zenoh_teleop.common.math.geometry import so3_exp, so3_log
+    from zenoh_teleop.common.math.quaternion import quat_from_matrix, quat_from_rotvec
+
+    rng = np.random.default_rng(3)
+    for k in range(2000):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = math.pi * (1.0 - 1e-9 * rng.uniform()) if k % 3 == 0 else rng.uniform(0, math.pi)
+        R = so3_exp(angle * axis)
+        a, b = quat_from_matrix(R), quat_from_rotvec(so3_log(R))
+        assert min(np.abs(a - b).max(), np.abs(a + b).max()) < 1e-12
+        assert a[0] >= 0.0
+
+
+def test_pybullet_order_round_trips() -> None:
+    from zenoh_teleop.common.math.quaternion import quat_from_xyzw, quat_to_xyzw
+
+    q = (0.5, -0.5, 0.5, 0.5)
+    assert quat_to_xyzw(np.array(q)) == [-0.5, 0.5, 0.5, 0.5]
+    assert quat_from_xyzw(quat_to_xyzw(np.array(q))) == q
