@@ -36,6 +36,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.netem.policy import LinkDirectionSpec
 
 Runner = Callable[[Sequence[str]], "subprocess.CompletedProcess[str]"]
@@ -51,7 +52,7 @@ class KernelNetemError(RuntimeError):
     """A command of the kernel netem helper failed; ``str()`` names it and tc/ip's message."""
 
 
-class KernelSpecError(ValueError):
+class KernelSpecError(ConfigError):
     """A LinkDirectionSpec cannot be expressed as ``tc netem`` arguments."""
 
 

@@ -65,6 +65,8 @@ from dataclasses import dataclass
 from functools import cache
 from statistics import NormalDist
 
+from zenoh_teleop.common.config.errors import ConfigError
+
 JITTER_DISTRIBUTIONS = ("uniform", "normal", "pareto", "paretonormal")
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 
@@ -80,7 +82,7 @@ _MAX_REORDER_GAP = 1_000_000
 _MAX_QUEUE_LIMIT = 10_000_000
 
 
-class LinkSpecError(ValueError):
+class LinkSpecError(ConfigError):
     """A :class:`LinkDirectionSpec` field holds a value outside its allowed range."""
 
 

@@ -25,6 +25,7 @@ from typing import Any, Protocol
 import numpy as np
 import zenoh
 
+from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.transport.net import declare_alive, net_state_key, state_key
 from zenoh_teleop.netem.delay_line import DelayLine
 from zenoh_teleop.netem.policy import LinkDirectionSpec, LinkPolicy
@@ -174,4 +175,4 @@ def run_link_process(
             **relay.stats(),
         }
     write_link_report(report_path, report)
-    return 0
+    return ExitCode.OK

@@ -86,6 +86,7 @@ from dataclasses import dataclass
 from types import FrameType
 from typing import Any
 
+from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.netem.delay_line import DelayLine
 from zenoh_teleop.netem.policy import (
     JITTER_DISTRIBUTIONS,
@@ -939,7 +940,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         backward = _direction_spec(args, "backward")
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
 
     stop_event = threading.Event()
 
@@ -968,11 +969,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except (ProxyError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 1
+        return ExitCode.BAD_INPUT
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

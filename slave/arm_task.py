@@ -46,6 +46,7 @@ from zenoh_teleop.common.arm.trajectory import (
     TrapezoidalSegment,
     press_task_plan,
 )
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, so3_exp, so3_log
 from zenoh_teleop.common.math.quaternion import quat_from_matrix
 from zenoh_teleop.common.math.stats import median_p99_dict
@@ -55,7 +56,7 @@ from zenoh_teleop.common.sim.arm import ArmWorld, ArmWorldSpec
 TOOL_NORMAL_Q_OT = (0.0, 0.0, 1.0, 0.0)
 
 
-class ArmTaskError(ValueError):
+class ArmTaskError(ConfigError):
     """A task argument is out of its allowed range."""
 
 

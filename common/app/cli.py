@@ -1,7 +1,7 @@
 """The ``teleop`` command line. Parsing only: each command calls one function elsewhere.
 
 Errors a user can cause (bad config, unknown scenario, bad endpoint, port in use) print one
-line on stderr and exit with status 2; a run that finished but was unstable exits 1.
+line on stderr; every command exits with an :class:`ExitCode` (the README's table).
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from typing import Any
 
 from zenoh_teleop.common.app.launcher import RunAborted
 from zenoh_teleop.common.config import ConfigError, list_scenarios, load_scenario
+from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.transport.net import NetConfigError, NetError
 
-EXIT_OK, EXIT_UNSTABLE, EXIT_USAGE, EXIT_NO_NODE, EXIT_ABORTED = 0, 1, 2, 3, 4
 DEFAULT_SCENARIO = "paper-experiment"
 
 
@@ -155,8 +155,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     router.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file")
 
+    from zenoh_teleop.common.app.secure_setup import add_secure_setup_arguments
     from zenoh_teleop.common.app.sweep import add_sweep_arguments
-    from zenoh_teleop.common.transport.security import add_secure_setup_arguments
 
     add_secure_setup_arguments(
         sub.add_parser(
@@ -223,8 +223,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"run folder: {out}")
     if not summary["stable"]:
         print(f"UNSTABLE: {summary.get('instability', '')}", file=sys.stderr)
-        return EXIT_UNSTABLE
-    return EXIT_OK
+        return ExitCode.UNSTABLE
+    return ExitCode.OK
 
 
 def _cmd_node(args: argparse.Namespace) -> int:
@@ -279,7 +279,7 @@ def _cmd_link(args: argparse.Namespace) -> int:
             control_port=args.tcp_control,
             on_ready=ready,
         )
-        return EXIT_OK
+        return ExitCode.OK
     from zenoh_teleop.common.runtime.realtime import tune_for_real_time
     from zenoh_teleop.common.transport.net import open_session
     from zenoh_teleop.netem.relay import run_link_process
@@ -338,9 +338,9 @@ def _cmd_engage(args: argparse.Namespace) -> int:
             f"listened within {args.timeout} s (check --sid and --connect)",
             file=sys.stderr,
         )
-        return EXIT_NO_NODE
+        return ExitCode.NO_PEER
     print(f"teleop engage: sent to {', '.join(roles)}")
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def _read_session_file(run_dir: Path) -> dict[str, Any]:
@@ -374,7 +374,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
         stop.wait()
     finally:
         session.close()
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
@@ -383,11 +383,11 @@ def _cmd_export(args: argparse.Namespace) -> int:
     logs = {path.stem: path for path in sorted((args.run_dir / "telemetry").glob("*.msgpack"))}
     if not logs:
         print(f"teleop export: no telemetry/*.msgpack in {args.run_dir}", file=sys.stderr)
-        return EXIT_USAGE
+        return ExitCode.BAD_INPUT
     out = args.mcap if args.mcap is not None else args.run_dir / "run.mcap"
     export_mcap(logs, out)
     print(out)
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -402,7 +402,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         seconds=args.seconds,
     )
     print(json.dumps(report, indent=2))
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -423,37 +423,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "scenarios":
             for name in list_scenarios():
                 print(name)
-            return EXIT_OK
+            return ExitCode.OK
         if args.command == "plot":
             from zenoh_teleop.common.record.plots import plot_run
 
             for path in plot_run(args.run_dir):
                 print(path)
-            return EXIT_OK
+            return ExitCode.OK
         if args.command == "bench":
             return _cmd_bench(args)
         if args.command == "export":
             return _cmd_export(args)
         if args.command == "secure-setup":
-            from zenoh_teleop.common.transport.security import run_secure_setup_command
+            from zenoh_teleop.common.app.secure_setup import run_secure_setup_command
 
             return run_secure_setup_command(args)
         if args.command == "sweep":
             from zenoh_teleop.common.app.sweep import run_sweep_command
 
             return run_sweep_command(args)
-    except ConfigError as exc:
-        print(f"teleop: config error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
     except (NetError, NetConfigError) as exc:
         print(f"teleop: network error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return ExitCode.BAD_INPUT
+    except ConfigError as exc:
+        print(f"teleop: config error: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
     except RunAborted as exc:
         print(f"teleop: run aborted: {exc}", file=sys.stderr)
-        return EXIT_ABORTED
+        return ExitCode.ABORTED
     except KeyboardInterrupt:
         print("teleop: interrupted", file=sys.stderr)
-        return 130
+        return ExitCode.INTERRUPTED
     raise AssertionError(args.command)  # argparse guarantees a known command
 
 

@@ -60,6 +60,7 @@ from zenoh_teleop.common.config import (
     load_scenario_data,
     parse_override,
 )
+from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.config.grid import (
     GridAxis,
     SweepError,
@@ -73,7 +74,6 @@ MAX_POINTS = 100_000
 POINT_ID_VERSION = 1  # bump when the id's recipe changes (old sweep.csv rows then rerun)
 _ID_RE = re.compile(r"^[0-9a-f]{16}$")
 _PARENT_POLL_S = 0.5
-_EXIT_OK, _EXIT_FAILED = 0, 1
 
 #: CSV columns after the grid keys; ``energy_*`` columns go before ``wall_s``.
 METRIC_COLUMNS: tuple[str, ...] = (
@@ -758,7 +758,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     )
     for failure in report.failed:
         print(f"failed: {failure['values']}: {failure['error']}", file=sys.stderr)
-    return _EXIT_FAILED if report.failed else _EXIT_OK
+    return ExitCode.UNSTABLE if report.failed else ExitCode.OK
 
 
 def bench_sweep(

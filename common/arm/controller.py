@@ -108,6 +108,7 @@ from zenoh_teleop.common.arm.skeleton import (
     repulsive_velocity,
 )
 from zenoh_teleop.common.arm.trajectory import FrameState, ObjectFramePlan, all_finite, unit
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import in_range, is_finite_real, range_text
 from zenoh_teleop.common.math.geometry import Array, cross
 from zenoh_teleop.common.math.quaternion import (
@@ -124,7 +125,7 @@ ESTIMATORS: tuple[str, ...] = ("vision", "fused", "fixed")
 LAWS: tuple[str, ...] = ("impedance", "hybrid")
 
 
-class ArmControllerSpecError(ValueError):
+class ArmControllerSpecError(ConfigError):
     """An :class:`ArmControllerSpec` or :class:`ArmSensingInfo` field is out of range."""
 
 

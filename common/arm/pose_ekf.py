@@ -57,6 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import lapack
 
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import in_range, range_text
 from zenoh_teleop.common.math.geometry import Array, inverse, make_pose
 from zenoh_teleop.common.math.quaternion import (
@@ -80,7 +81,7 @@ _I13 = np.eye(STATE_DIM)
 PAPER_PROCESS_NOISE: tuple[float, ...] = (0.0,) * 7 + (1e-8,) * 3 + (1e-9,) * 3
 
 
-class PoseEkfSpecError(ValueError):
+class PoseEkfSpecError(ConfigError):
     """A :class:`PoseEkfSpec` field is out of its allowed range."""
 
 

@@ -58,6 +58,8 @@ import msgpack
 import numpy as np
 from numpy.typing import NDArray
 
+from zenoh_teleop.common.config.errors import ConfigError
+
 SCHEMA_VERSION: Final = 2
 
 ROLES: Final = frozenset({"master", "slave"})
@@ -81,7 +83,7 @@ Vector = NDArray[np.float64]
 Extra = Mapping[str, float | tuple[float, ...]]
 
 
-class MessageConfigError(ValueError):
+class MessageConfigError(ConfigError):
     """A decoder or bounds parameter is outside its allowed range."""
 
 

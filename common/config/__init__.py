@@ -19,12 +19,13 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar
 
+# re-exported: the error root every layer raises, and the exit codes of the commands
+from zenoh_teleop.common.config.errors import ConfigError as ConfigError
+from zenoh_teleop.common.config.errors import ExitCode as ExitCode
+from zenoh_teleop.common.math.checks import in_range, range_text
+
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
-
-
-class ConfigError(ValueError):
-    """A configuration key has a bad value, an unknown name, or the scenario is missing."""
 
 
 def _num(lo: float, hi: float, doc: str, default: Any = MISSING, **kw: Any) -> Any:
@@ -44,8 +45,8 @@ def _choice(options: Sequence[str], doc: str, default: str) -> Any:
 
 def _check_number(key: str, value: float, meta: Mapping[str, Any]) -> None:
     lo, hi = meta["lo"], meta["hi"]
-    if not math.isfinite(value) or not lo <= value <= hi:
-        raise ConfigError(f"{key} = {value!r}: must be a finite number in [{lo}, {hi}]")
+    if not in_range(value, lo, hi):
+        raise ConfigError(f"{key} = {value!r}: must be a finite number in {range_text(lo, hi)}")
 
 
 def _coerce(key: str, raw: Any, default: Any, meta: Mapping[str, Any]) -> Any:
@@ -458,11 +459,11 @@ class ArmConfig(Section):
         "object pose EKF with vision + force + joint measurements in contact, or vision only",
         "fused",
     )
-    base_position_m: Vec3 = _num(-10.0, 10.0, "arm base position in the world (m)", (0.0,) * 3)
+    base_position_m: Vec3 = _num(-5.0, 5.0, "arm base position in the world (m)", (0.0,) * 3)
     surface_position_m: Vec3 = _num(
-        -10.0, 10.0, "surface top-face centre in the world (m)", (0.55, 0.0, 0.20)
+        -5.0, 5.0, "surface top-face centre in the world (m)", (0.55, 0.0, 0.20)
     )
-    surface_rotvec_rad: Vec3 = _num(-4.0, 4.0, "surface orientation (rad)", (0.0,) * 3)
+    surface_rotvec_rad: Vec3 = _num(-math.pi, math.pi, "surface orientation (rad)", (0.0,) * 3)
     surface_stiffness_npm: float = _num(1e2, 1e7, "surface contact stiffness (N/m)", 46000.0)
     surface_damping_nspm: float = _num(0.0, 1e5, "surface contact damping (N s/m)", 300.0)
     ft_force_noise_n: float = _num(0.0, 100.0, "F/T force noise std (N)", 0.2)
@@ -478,7 +479,7 @@ class ArmConfig(Section):
         -1.0, 1.0, "camera pose error told to the EKF: translation in camera axes (m)", (0.0,) * 3
     )
     camera_error_rotvec_rad: Vec3 = _num(
-        -1.0, 1.0, "camera pose error told to the EKF: rotation vector (rad)", (0.0,) * 3
+        -0.5, 0.5, "camera pose error told to the EKF: rotation vector (rad)", (0.0,) * 3
     )
     camera_error_focal_rel: float = _num(
         -0.5, 0.5, "relative focal-length error told to the EKF", 0.0

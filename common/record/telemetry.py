@@ -30,6 +30,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from zenoh_teleop.common.config.errors import ConfigError
+
 SCHEMA_VERSION = 1
 
 ROW_FIELDS: Mapping[str, str] = MappingProxyType(
@@ -67,7 +69,7 @@ class TelemetryError(ValueError):
     """Base class of telemetry errors."""
 
 
-class TelemetryConfigError(TelemetryError):
+class TelemetryConfigError(TelemetryError, ConfigError):
     """A writer argument is out of range."""
 
 

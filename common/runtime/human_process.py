@@ -17,6 +17,7 @@ import zenoh
 
 from zenoh_teleop.common.arm.human_stream import ScriptedHumanSource
 from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.runtime.rate import RateLoop
 from zenoh_teleop.common.transport.net import declare_alive, human_key
 
@@ -44,4 +45,4 @@ def run_human_process(
         report_path.parent.mkdir(parents=True, exist_ok=True)
         report = {"sid": sid, "exit": "stopped", "sent": source.sent}
         report_path.write_text(json.dumps(report, indent=2) + "\n")
-    return 0
+    return ExitCode.OK

@@ -29,8 +29,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from zenoh_teleop.common.config.errors import ConfigError
 
-class RateConfigError(ValueError):
+
+class RateConfigError(ConfigError):
     """A RateLoop parameter is outside its allowed range."""
 
 

@@ -41,6 +41,7 @@ from typing import Any
 
 from zenoh_teleop.common.bilateral.messages import new_incarnation
 from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.math.stats import median_p99_dict
 from zenoh_teleop.common.node.base import EndpointNode
 from zenoh_teleop.common.record.telemetry import TelemetryWriter
@@ -57,8 +58,6 @@ from zenoh_teleop.common.transport.net import (
     open_session,
     state_key,
 )
-
-EXIT_OK, EXIT_UNSTABLE, EXIT_ERROR, EXIT_NO_PEER = 0, 1, 2, 3
 
 NodeBuilder = Callable[..., EndpointNode]
 
@@ -122,7 +121,7 @@ def _delay_stats_ms(delays_s: list[float]) -> dict[str, float]:
 def run_node_process(
     scenario: Scenario, opts: NodeProcessOptions, build: NodeBuilder, stop: StopFlag
 ) -> int:
-    """Run one node until done; returns the process exit status (see ``EXIT_*``).
+    """Run one node until done; returns the process exit status (an :class:`ExitCode`).
 
     Whatever happens, the telemetry is closed and ``telemetry/<role>.json`` says how the
     node ended (``exit``), so an aborted run is readable.
@@ -161,12 +160,12 @@ def run_node_process(
             if not _wait_for_roles(io.watch, needed, opts.peer_wait_s, stop):
                 if stop.is_set():
                     report["exit"] = f"stopped by {stop.signal_name or 'request'} before engaging"
-                    return EXIT_OK
+                    return ExitCode.OK
                 missing = sorted(needed - io.watch.alive())
                 report["exit"] = (
                     f"no peer: {', '.join(missing)} not alive after {opts.peer_wait_s} s"
                 )
-                return EXIT_NO_PEER
+                return ExitCode.NO_PEER
             io.mailbox.drain()  # anything that arrived before engagement is stale
             node = build(role, scenario, sid, time.time, writer.write)
             node.incarnation = incarnation
@@ -287,9 +286,9 @@ def _loop(
             _handle_commands(node, io)
             _log_rejections(node, io)
         if stop.is_set():
-            return EXIT_OK, f"stopped by {stop.signal_name or 'request'}"
+            return ExitCode.OK, f"stopped by {stop.signal_name or 'request'}"
         if node.t_s >= duration - 1e-9:
-            return EXIT_OK, "completed"
+            return ExitCode.OK, "completed"
         for box, handler in io.side_inputs:
             for payload, received_wall in box.drain():
                 handler(payload, received_wall)
@@ -299,7 +298,10 @@ def _loop(
                 delays.append(received_wall - msg.t)
         io.publisher.put(node.tick())
         if not node.verdict.stable:
-            return EXIT_UNSTABLE, f"unstable: {node.verdict.reason} at t={node.verdict.t_s:.2f} s"
+            return (
+                ExitCode.UNSTABLE,
+                f"unstable: {node.verdict.reason} at t={node.verdict.t_s:.2f} s",
+            )
         now = time.monotonic()
         if now >= next_status:
             next_status = now + status_period

@@ -58,6 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zenoh_teleop.common.arm.ft_sensor import FtNoise, ToolLoad
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import in_range, is_finite_real
 from zenoh_teleop.common.math.geometry import Array, cross, inverse, make_pose, rotz, so3_exp
 from zenoh_teleop.common.math.quaternion import (
@@ -105,7 +106,7 @@ _CAPSULE_LINK_POINTS = (-1, 1, 3, 5)  # segment k starts at the origin of this l
 CAPSULE_LINKS = (0, 2, 4, 6, TOOL_LINK)
 
 
-class ArmSpecError(ValueError):
+class ArmSpecError(ConfigError):
     """An arm-world specification field is out of its allowed range."""
 
 

@@ -19,13 +19,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from zenoh_teleop.common.config.errors import ConfigError
+
 IIWA_RELATIVE_PATH = "kuka_iiwa/model.urdf"
 FLANGE_OFFSET_M = 0.045  # link 7 frame origin to the flange face, along link 7's z axis
 TOOL_JOINT_NAME = "tool_joint"
 TOOL_LINK_NAME = "tool"
 
 
-class ArmAssetError(ValueError):
+class ArmAssetError(ConfigError):
     """The iiwa URDF text does not have the expected structure."""
 
 

@@ -75,6 +75,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.geometry import Array, make_pose, rotz
 from zenoh_teleop.common.math.stats import median_p99
 from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
@@ -108,7 +109,7 @@ class CameraWorkerError(RuntimeError):
     """The camera worker failed, died, or gave no frame before the deadline."""
 
 
-class CameraWorkerSpecError(ValueError):
+class CameraWorkerSpecError(ConfigError):
     """A :class:`WorkerFeatureSource` parameter is out of range."""
 
 

@@ -34,6 +34,7 @@ from types import TracebackType
 
 import numpy as np
 
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, rotz
 from zenoh_teleop.common.sim.quiet import silenced_c_output
@@ -62,7 +63,7 @@ _ROTOR_LENGTH = 0.008
 _ROTOR_CENTRE_Z = -0.04
 
 
-class QuadrotorSpecError(ValueError):
+class QuadrotorSpecError(ConfigError):
     """A :class:`QuadrotorSpec` field is out of range."""
 
 

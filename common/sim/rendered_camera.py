@@ -71,6 +71,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import in_range, is_finite_real
 from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, rotz
 from zenoh_teleop.common.math.quaternion import quat_from_matrix, quat_to_xyzw
@@ -117,7 +118,7 @@ _TIMING_WINDOW = 4096  # frames kept for the timing statistics
 _LIGHT = {"lightAmbientCoeff": 0.6, "lightDiffuseCoeff": 0.35, "lightSpecularCoeff": 0.0}
 
 
-class RenderedCameraSpecError(ValueError):
+class RenderedCameraSpecError(ConfigError):
     """A :class:`RenderedCameraSpec` field is out of range."""
 
 

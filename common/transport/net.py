@@ -46,6 +46,7 @@ from typing import Any
 import zenoh
 
 from zenoh_teleop.common.bilateral.messages import new_incarnation
+from zenoh_teleop.common.config.errors import ConfigError
 
 MODES = ("peer", "client", "router")
 PROTOCOLS = ("tcp", "udp", "tls", "quic")
@@ -74,7 +75,7 @@ class NetError(RuntimeError):
         self.detail = detail
 
 
-class NetConfigError(ValueError):
+class NetConfigError(ConfigError):
     """A :class:`NetConfig` field (or a key name part) has a value outside its allowed set."""
 
 

@@ -44,7 +44,6 @@ checked with ``openssl verify`` against the CA. Keys: EC P-256, PKCS#8 PEM. Dura
 
 from __future__ import annotations
 
-import argparse
 import ipaddress
 import json
 import os
@@ -52,12 +51,13 @@ import re
 import secrets
 import shutil
 import subprocess
-import sys
 import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
+
+from zenoh_teleop.common.config.errors import ConfigError
 
 IDENTITIES = ("master", "slave", "link", "observer")
 NODE_PEERS = {"master": "slave", "slave": "master"}
@@ -69,7 +69,6 @@ WILDCARD_HOSTS = ("0.0.0.0", "[::]")
 PASSWORD_BYTES = 24  # 32 url-safe characters, 192 bits
 MODE_SECRET = 0o600
 MODE_PUBLIC = 0o644
-EXIT_OK, EXIT_USAGE = 0, 2
 
 _ENDPOINT_RE = re.compile(
     r"^(?P<proto>[a-z]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(?P<port>\d{1,5})$"
@@ -78,7 +77,7 @@ _DNS_RE = re.compile(r"^(?=.{1,253}$)([A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])
 _KEY_CHUNK_FORBIDDEN = set("/*$?# ")
 
 
-class SecuritySetupError(ValueError):
+class SecuritySetupError(ConfigError):
     """A secure-setup option is invalid, or the files could not be produced."""
 
 
@@ -655,66 +654,3 @@ def load_zenoh_configs(paths: Iterable[Path]) -> None:
             zenoh.Config.from_file(str(path))
         except zenoh.ZError as exc:
             raise SecuritySetupError(f"zenoh rejects {path}: {exc}") from None
-
-
-# ---- command line -------------------------------------------------------------------------
-
-
-def add_secure_setup_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the options of ``teleop secure-setup`` to ``parser``."""
-    parser.add_argument("--sid", required=True, help="session id the ACL is written for")
-    parser.add_argument("--out", type=Path, required=True, help="folder for the generated files")
-    parser.add_argument(
-        "--router-listen",
-        action="append",
-        default=[],
-        metavar="EP",
-        help="router endpoint, repeatable (default tcp/0.0.0.0:7447, tls/0.0.0.0:7447 with --tls)",
-    )
-    parser.add_argument("--tls", action="store_true", help="TLS: private CA, router certificate")
-    parser.add_argument(
-        "--mtls", action="store_true", help="mutual TLS: also a client certificate per identity"
-    )
-    parser.add_argument(
-        "--hosts",
-        default=",".join(DEFAULT_HOSTS),
-        help="comma-separated names/addresses clients use to reach the router "
-        f"(certificate SAN, connect endpoints; default {','.join(DEFAULT_HOSTS)})",
-    )
-    parser.add_argument("--days", type=int, default=365, help="certificate validity (days)")
-    parser.add_argument("--force", action="store_true", help="replace existing files in --out")
-
-
-def secure_setup_from_args(args: argparse.Namespace) -> SecureSetupConfig:
-    """The :class:`SecureSetupConfig` of parsed ``teleop secure-setup`` arguments."""
-    tls = bool(args.tls or args.mtls)
-    hosts = tuple(h.strip() for h in str(args.hosts).split(",") if h.strip())
-    return SecureSetupConfig(
-        sid=args.sid,
-        out_dir=Path(args.out),
-        router_listen=tuple(args.router_listen) or (DEFAULT_LISTEN[tls],),
-        tls=tls,
-        mtls=bool(args.mtls),
-        hosts=hosts,
-        cert_days=args.days,
-        force=bool(args.force),
-    )
-
-
-def run_secure_setup_command(args: argparse.Namespace) -> int:
-    """``teleop secure-setup``: write the files, check Zenoh parses them, print the commands.
-
-    Returns 0, or 2 after one error line on stderr.
-    """
-    try:
-        setup = secure_setup_from_args(args)
-        files = write_secure_setup(setup)
-        load_zenoh_configs([files.router_config, *files.client_configs.values()])
-    except SecuritySetupError as exc:
-        print(f"teleop secure-setup: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    out = files.credentials.parent
-    print(f"teleop secure-setup: wrote {len(planned_files(setup))} files to {out}")
-    for line in setup_commands(setup, files):
-        print(line)
-    return EXIT_OK

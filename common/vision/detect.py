@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.geometry import Array, make_pose
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 from zenoh_teleop.common.vision.markers import CORNERS_PER_MARKER, MarkerLayout, dictionary_bits
@@ -68,7 +69,7 @@ _MIN_PNP_POINTS = 4
 _MIN_PNP_DEPTH_M = 1e-3  # every point of an accepted PnP pose must be this far in front
 
 
-class DetectorConfigError(ValueError):
+class DetectorConfigError(ConfigError):
     """A :class:`MarkerDetector` or :func:`marker_texture` parameter is out of range."""
 
 

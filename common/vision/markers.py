@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array
 
@@ -47,7 +48,7 @@ _DICTIONARY_NAME = re.compile(r"DICT_([4-7])X\1_(50|100|250|1000)")
 _OVERLAP_TOL_M = 1e-12  # quiet zones closer than this count as touching, not overlapping
 
 
-class MarkerLayoutError(ValueError):
+class MarkerLayoutError(ConfigError):
     """A :class:`MarkerLayout` field is out of range, or its markers overlap."""
 
 

@@ -15,20 +15,20 @@ from typing import TYPE_CHECKING
 import pytest
 
 from zenoh_teleop.common.config import list_scenarios
+from zenoh_teleop.common.config.errors import ExitCode
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import CliProcess, TeleopCli
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
-EXIT_USAGE = 2
 CLI_TIMEOUT_S = 30.0
 
 
 def one_error_line(proc: CliProcess) -> str:
     """The single non-empty stderr line of a command that must fail with exit status 2."""
     stderr = proc.stderr()
-    assert proc.popen.returncode == EXIT_USAGE, (proc.popen.returncode, stderr)
+    assert proc.popen.returncode == ExitCode.BAD_INPUT, (proc.popen.returncode, stderr)
     assert "Traceback" not in stderr, stderr
     lines = proc.stderr_lines()
     assert len(lines) == 1, lines

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 from zenoh_teleop.common.app.sweep import add_sweep_arguments, build_plan, run_sweep_command
+from zenoh_teleop.common.config.errors import ExitCode
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import ProcessTable
@@ -42,7 +43,6 @@ try:
 except KeyboardInterrupt:
     sys.exit(130)
 """
-EXIT_INTERRUPTED = 130
 START_TIMEOUT_S = 60.0  # interpreter, numpy and pybullet imports in each spawned worker
 EXIT_TIMEOUT_S = 15.0
 
@@ -170,7 +170,7 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_quietly(
     if len(rows) == N_POINTS:
         pytest.skip("the sweep finished before Ctrl-C arrived")
     stderr = (tmp_path / "sweep0.err").read_text()
-    assert status == EXIT_INTERRUPTED, stderr
+    assert status == ExitCode.INTERRUPTED, stderr
     wait_until(
         lambda: not any(proc_table.is_running(p) for p in workers),
         EXIT_TIMEOUT_S,

@@ -19,12 +19,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pytest
 
+from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.record.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import CliProcess, TeleopCli
 
-EXIT_OK, EXIT_ABORTED = 0, 4
 NODES = ("master", "slave")
 PLOTS = ("poses.png", "forces.png", "link_delay.png")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -76,7 +76,7 @@ def last_row_t(path: Path) -> float:
 def assert_finished_run(proc: CliProcess, run_dir: Path) -> dict[str, Any]:
     """Exit 0, the run folder printed, a stable summary; returns the summary."""
     rc = proc.popen.returncode
-    assert rc == EXIT_OK, (rc, proc.stderr()[-2000:])
+    assert rc == ExitCode.OK, (rc, proc.stderr()[-2000:])
     assert f"run folder: {run_dir.name}" in proc.stdout()
     summary = load_summary(run_dir)
     assert summary["stable"] is True, summary.get("instability")
@@ -198,7 +198,7 @@ def test_killing_the_link_aborts_the_run_and_keeps_the_telemetry(
     rc = proc.wait(30.0)
 
     stderr = proc.stderr()
-    assert rc == EXIT_ABORTED, (rc, stderr[-2000:])
+    assert rc == ExitCode.ABORTED, (rc, stderr[-2000:])
     assert "link process died" in stderr, stderr
     assert "Traceback" not in stderr, stderr
     assert len(proc.stderr_lines()) == 1, stderr

@@ -32,6 +32,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from zenoh_teleop.common.bilateral.coupling.energy import PortEnergy
+from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.geometry import Array
 
 Vec3 = tuple[float, float, float]
@@ -39,7 +40,7 @@ Fields = Mapping[str, tuple[float, ...]]
 SIDES: tuple[str, str] = ("master", "slave")
 
 
-class CouplingConfigError(ValueError):
+class CouplingConfigError(ConfigError):
     """A coupling gain, side or law name is out of its allowed range."""
 
 

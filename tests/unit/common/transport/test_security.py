@@ -19,6 +19,10 @@ from typing import Any
 import pytest
 import zenoh
 
+from zenoh_teleop.common.app.secure_setup import (
+    add_secure_setup_arguments,
+    run_secure_setup_command,
+)
 from zenoh_teleop.common.runtime.realtime import status_key
 from zenoh_teleop.common.transport.net import (
     NetConfig,
@@ -36,12 +40,10 @@ from zenoh_teleop.common.transport.security import (
     SecureSetupConfig,
     SecuritySetupError,
     access_control,
-    add_secure_setup_arguments,
     client_endpoints,
     credentials_text,
     find_openssl,
     planned_files,
-    run_secure_setup_command,
     write_secure_setup,
 )
 
