@@ -21,7 +21,7 @@ import signal
 import socket
 import subprocess
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ import pytest
 
 from zenoh_teleop.common.app.launcher import teleop_command
 from zenoh_teleop.common.record.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
+from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.common.transport.net import free_tcp_port
 from zenoh_teleop.netem.tcp_proxy import send_control
 
@@ -276,7 +277,7 @@ class NodeRig:
                 self.start(role)
             return
         self.start("slave")
-        _wait_for(lambda: _port_open(self.ports["slave"]), timeout_s, "the slave's listener")
+        wait_until(lambda: _port_open(self.ports["slave"]), timeout_s, "the slave's listener")
         link = self.start("link")
         ready = "teleop link: TCP proxy listening on "
 
@@ -284,7 +285,7 @@ class NodeRig:
             assert link.poll() is None, ("link exited", link.stderr()[-2000:])
             return any(line.startswith(ready) for line in link.stdout().splitlines())
 
-        _wait_for(proxy_ready, timeout_s, "the TCP proxy's ports")
+        wait_until(proxy_ready, timeout_s, "the TCP proxy's ports")
         line = next(x for x in link.stdout().splitlines() if x.startswith(ready))
         proxy, control = line[len(ready) :].split(", control port ")
         self.proxy_port, self.control_port = int(proxy), int(control)
@@ -333,7 +334,7 @@ class NodeRig:
             self.assert_running("master", "slave", "link")
             return all(self.engaged_for(role, seconds, after) for role in ("master", "slave"))
 
-        _wait_for(both, timeout_s, f"master and slave engaged for {seconds} s")
+        wait_until(both, timeout_s, f"master and slave engaged for {seconds} s")
 
     def report(self, role: str, start: int = -1) -> dict[str, Any]:
         """``telemetry/<role>.json`` of one start ({} if not written)."""
@@ -373,14 +374,6 @@ def _port_open(port: int) -> bool:
     with socket.socket() as sock:
         sock.settimeout(0.5)
         return sock.connect_ex(("127.0.0.1", port)) == 0
-
-
-def _wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.05)
 
 
 class RigFactory:

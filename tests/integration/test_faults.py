@@ -35,6 +35,7 @@ import pytest
 from zenoh_teleop.common.bilateral.safety import default_peer_timeout_s
 from zenoh_teleop.common.config import load_scenario
 from zenoh_teleop.common.record.telemetry import TelemetryLog
+from zenoh_teleop.common.runtime.waiting import wait_until
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import NodeRig, RigFactory
@@ -97,15 +98,6 @@ class Fault:
     inject: Callable[[NodeRig], tuple[float, float]]
     detect_bound_s: float
     topology: str = "relay"
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll ``condition`` every 0.1 s; fail the test after ``timeout_s`` (s)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.1)
 
 
 def transitions(log: TelemetryLog) -> list[tuple[str, float]]:

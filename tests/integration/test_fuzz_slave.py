@@ -41,6 +41,7 @@ import zenoh
 from zenoh_teleop.common.bilateral.messages import Rejection
 from zenoh_teleop.common.record.telemetry import TelemetryLog
 from zenoh_teleop.common.runtime.realtime import status_key
+from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.common.transport.net import NetConfig, net_state_key, open_session, wait_matched
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
@@ -283,15 +284,6 @@ class SlaveStatus:
 
     def close(self) -> None:
         self._sub.undeclare()
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    return True
 
 
 def hostile_messages(

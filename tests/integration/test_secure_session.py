@@ -14,8 +14,7 @@ from __future__ import annotations
 import json
 import shutil
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ import pytest
 import zenoh
 
 from zenoh_teleop.common.runtime.realtime import status_key
+from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
     Mailbox,
@@ -57,16 +57,6 @@ KINDS = [
         marks=pytest.mark.skipif(not HAS_OPENSSL, reason="mTLS needs the openssl tool (absent)"),
     ),
 ]
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float) -> bool:
-    """Poll ``condition`` until true or ``timeout_s`` (s) passes."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 def read_config(path: Path) -> dict[str, Any]:

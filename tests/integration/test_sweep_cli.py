@@ -16,7 +16,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -25,6 +24,7 @@ import pytest
 
 from zenoh_teleop.common.app.sweep import add_sweep_arguments, build_plan, run_sweep_command
 from zenoh_teleop.common.config.errors import ExitCode
+from zenoh_teleop.common.runtime.waiting import wait_until
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import ProcessTable
@@ -52,15 +52,6 @@ def sweep_argv(out: Path, workers: int) -> list[str]:
     for g in GRID:
         argv += ["--grid", g]
     return argv
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll ``condition`` every 20 ms until true; fail the test after ``timeout_s`` (s)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.02)
 
 
 def complete_rows(out: Path) -> list[dict[str, str]]:

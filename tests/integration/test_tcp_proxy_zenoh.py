@@ -25,12 +25,13 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import ExitStack
 
 import pytest
 import zenoh
 
+from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
     Mailbox,
@@ -56,15 +57,6 @@ LEASE_S = lease_for_round_trip(FORWARD_S + BACKWARD_S)  # 2 s
 
 def endpoint(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.002)
-    return True
 
 
 def put_delays(publisher: zenoh.Publisher, mailbox: Mailbox, n: int = 5) -> list[float]:

@@ -12,7 +12,6 @@ import math
 import os
 import signal
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -21,6 +20,7 @@ import pytest
 
 from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.record.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
+from zenoh_teleop.common.runtime.waiting import wait_until
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import CliProcess, TeleopCli
@@ -48,15 +48,6 @@ CONTACT_ARGS = (
 )
 AGREE_REL = 0.02
 ENGAGED_BEFORE_KILL_S = 4.0
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll ``condition`` every 0.1 s until true; fail the test after ``timeout_s`` (s)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.1)
 
 
 def load_summary(run_dir: Path) -> dict[str, Any]:

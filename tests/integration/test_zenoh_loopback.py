@@ -11,11 +11,12 @@ import subprocess
 import sys
 import textwrap
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 import zenoh
 
+from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
     Mailbox,
@@ -33,16 +34,6 @@ from zenoh_teleop.common.transport.net import (
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
 SID = "it1"
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    """Poll ``condition`` until true or ``timeout_s`` (s) passes (no fixed sleeps)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 def listen_endpoint(port: int) -> str:

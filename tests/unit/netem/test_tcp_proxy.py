@@ -14,10 +14,11 @@ import statistics
 import struct
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 
+from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.netem.policy import LinkDirectionSpec, LinkSpecError
 from zenoh_teleop.netem.tcp_proxy import (
     ControlError,
@@ -96,16 +97,6 @@ class EchoServer:
                 conn.shutdown(socket.SHUT_RDWR)
         for thread in self._threads:
             thread.join(5.0)
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float) -> bool:
-    """Poll ``condition`` until it holds or ``timeout_s`` (s) passes."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.002)
-    return True
 
 
 def recv_exactly(sock: socket.socket, n: int, timeout_s: float) -> bytes:

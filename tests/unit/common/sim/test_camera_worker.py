@@ -23,6 +23,7 @@ from zenoh_teleop.common.app.roles import build_role
 from zenoh_teleop.common.config import load_scenario
 from zenoh_teleop.common.math.geometry import make_pose, rotx, rotz
 from zenoh_teleop.common.runtime.lockstep import run_lockstep
+from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.common.sim.camera_worker import (
     CameraWorkerError,
     CameraWorkerSpecError,
@@ -51,15 +52,6 @@ def running(pid: int) -> bool:
     except FileNotFoundError:
         return False
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
-
-
-def wait_until(condition: object, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():  # type: ignore[operator]
-            return True
-        time.sleep(0.02)
-    return bool(condition())  # type: ignore[operator]
 
 
 def in_process_frames(spec: RenderedCameraSpec, seed: int) -> list:
