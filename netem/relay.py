@@ -13,7 +13,6 @@ minus planned delivery time) per direction and writes it, with the policy counte
 
 from __future__ import annotations
 
-import json
 import math
 import threading
 import time
@@ -26,6 +25,7 @@ import numpy as np
 import zenoh
 
 from zenoh_teleop.common.config.errors import ExitCode
+from zenoh_teleop.common.record.json_file import write_json
 from zenoh_teleop.common.transport.net import declare_alive, net_state_key, state_key
 from zenoh_teleop.netem.delay_line import DelayLine
 from zenoh_teleop.netem.policy import LinkDirectionSpec, LinkPolicy
@@ -147,12 +147,8 @@ class LinkRelay:
 
 
 def write_link_report(path: Path, report: Mapping[str, Any]) -> None:
-    """Write ``link.json`` atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    text = json.dumps(report, indent=2, default=str, allow_nan=True)
-    tmp.write_text(text.replace("NaN", "null") + "\n")
-    tmp.replace(path)
+    """Write ``link.json`` atomically (strict JSON)."""
+    write_json(path, report)
 
 
 def run_link_process(

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from zenoh_teleop.common.bilateral.messages import Role
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.node.base import EndpointNode, TelemetrySink
 
 
 def build_role(
-    role: str,
+    role: Role,
     scenario: Scenario,
     sid: str,
     wall_clock: Callable[[], float],

@@ -542,11 +542,9 @@ def _typed_rows(plan: SweepPlan, results: ResultsFile) -> tuple[list[dict[str, A
 
 
 def _write_json(path: Path, data: Mapping[str, Any]) -> None:
-    from zenoh_teleop.common.record.summary import to_json_ready
+    from zenoh_teleop.common.record.json_file import write_json
 
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(to_json_ready(dict(data)), indent=2) + "\n")
-    tmp.replace(path)
+    write_json(path, data)
 
 
 def _status(interrupted: bool, report: SweepReport, n_pending: int) -> str:

@@ -52,7 +52,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from types import MappingProxyType
-from typing import Final
+from typing import Final, Literal
 
 import msgpack
 import numpy as np
@@ -62,7 +62,8 @@ from zenoh_teleop.common.config.errors import ConfigError
 
 SCHEMA_VERSION: Final = 2
 
-ROLES: Final = frozenset({"master", "slave"})
+Role = Literal["master", "slave"]
+ROLES: Final[tuple[Role, ...]] = ("master", "slave")
 MODES: Final = frozenset({"engaged", "hold", "align"})
 MAX_SID_LEN: Final = 64
 MAX_EXTRA_ENTRIES: Final = 16
@@ -597,3 +598,8 @@ class StateDecoder:
         if not math.isfinite(value):
             return _Rejected(Rejection.NOT_FINITE, f"x[{key!r}]={value}")
         return _Rejected(Rejection.OUT_OF_BOUNDS, f"|x[{key!r}]|={abs(value):g} > {limit:g}")
+
+
+def peer_of(role: Role) -> Role:
+    """The other side of the bilateral pair."""
+    return "slave" if role == "master" else "master"

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
-from zenoh_teleop.common.bilateral.messages import StateDecoder, StateMessage
+from zenoh_teleop.common.bilateral.messages import Role, StateDecoder, StateMessage
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.safety import CouplingSupervisor
 from zenoh_teleop.common.bilateral.stability import Verdict
@@ -86,8 +86,8 @@ class EndpointNode(ABC):
     :meth:`tick` and :meth:`close`; a node kind provides the abstract members and ``endpoint``.
     """
 
-    role: str
-    peer_role: str
+    role: Role
+    peer_role: Role
     dt_s: float  # control period (s)
     endpoint: CouplingEndpoint
     counters: NodeCounters

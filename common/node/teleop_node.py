@@ -22,6 +22,7 @@ import numpy as np
 
 from zenoh_teleop.common.bilateral.control import RobotState
 from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
+from zenoh_teleop.common.bilateral.messages import Role, peer_of
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.math.geometry import Array, pose_from_rotvec, so3_log
@@ -38,7 +39,7 @@ from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 from zenoh_teleop.common.vision.observer import VisualMotionObserver
 
 
-def initial_pose(scenario: Scenario, role: str) -> Array:
+def initial_pose(scenario: Scenario, role: Role) -> Array:
     """True initial ``g_co`` of a role from ``[initial]``."""
     init = scenario.initial
     if role == "master":
@@ -62,7 +63,7 @@ class TeleopNode(EndpointNode):
 
     def __init__(
         self,
-        role: str,
+        role: Role,
         sid: str,
         scenario: Scenario,
         world: RobotWorld,
@@ -72,7 +73,7 @@ class TeleopNode(EndpointNode):
         telemetry: TelemetrySink | None = None,
     ) -> None:
         self.role = role
-        self.peer_role = "slave" if role == "master" else "master"
+        self.peer_role = peer_of(role)
         self.scenario = scenario
         self.world = world
         self.features = features
@@ -196,7 +197,7 @@ class TeleopNode(EndpointNode):
 
 
 def build_node(
-    role: str,
+    role: Role,
     sid: str,
     scenario: Scenario,
     external: ExternalWrench,

@@ -15,7 +15,7 @@ from typing import Any
 import tomli_w
 
 from zenoh_teleop.common.config import Scenario
-from zenoh_teleop.common.record.summary import to_json_ready
+from zenoh_teleop.common.record.json_file import write_json
 
 
 def default_run_dir(scenario_name: str, root: Path = Path("runs")) -> Path:
@@ -42,11 +42,7 @@ def telemetry_dir(out: Path) -> Path:
 
 def write_summary(out: Path, summary: Mapping[str, Any]) -> Path:
     """Write ``summary.json`` atomically (a reader never sees half a file)."""
-    path = out / "summary.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(to_json_ready(dict(summary)), indent=2, sort_keys=False) + "\n")
-    tmp.replace(path)
-    return path
+    return write_json(out / "summary.json", summary)
 
 
 def read_summary(out: Path) -> dict[str, Any]:

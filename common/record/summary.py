@@ -250,16 +250,3 @@ def build_summary(
     if extra:
         summary.update(extra)
     return summary
-
-
-def to_json_ready(value: Any) -> Any:
-    """Replace NaN/inf by None recursively so the JSON is standard."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: to_json_ready(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [to_json_ready(v) for v in value]
-    if isinstance(value, np.generic):
-        return to_json_ready(value.item())
-    return value

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from zenoh_teleop.common.bilateral.messages import Role
 from zenoh_teleop.common.bilateral.stability import Verdict
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.node.base import EndpointNode, TelemetrySink
@@ -29,7 +30,7 @@ from zenoh_teleop.netem.policy import LinkCounters, LinkPolicy
 
 ProgressCallback = Callable[[float, float], None]  # (sim time s, duration s)
 # (role, scenario, sid, wall clock, telemetry sink) -> node; the application wires master/slave
-NodeFactory = Callable[[str, Scenario, str, Callable[[], float], TelemetrySink], EndpointNode]
+NodeFactory = Callable[[Role, Scenario, str, Callable[[], float], TelemetrySink], EndpointNode]
 
 _EPS_S = 1e-9  # delivery times are sums of floats; never miss a tick by rounding
 

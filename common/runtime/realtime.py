@@ -39,7 +39,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from zenoh_teleop.common.bilateral.messages import new_incarnation
+from zenoh_teleop.common.bilateral.messages import Role, new_incarnation, peer_of
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.math.stats import median_p99_dict
@@ -63,6 +63,7 @@ NodeBuilder = Callable[..., EndpointNode]
 
 
 _PR_SET_TIMERSLACK = 29  # linux/prctl.h
+LIVELINESS_PERIOD_S = 0.02  # how often the loop reads the peer's token (s): 50 Hz at any rate
 
 
 def tune_for_real_time(slack_ns: int = 1000) -> bool:
@@ -89,7 +90,7 @@ def status_key(sid: str, role: str) -> str:
 class NodeProcessOptions:
     """How one node process joins a session."""
 
-    role: str
+    role: Role
     sid: str
     out_dir: Path
     net: NetConfig = field(default_factory=NetConfig)
@@ -127,7 +128,7 @@ def run_node_process(
     node ended (``exit``), so an aborted run is readable.
     """
     role, sid = opts.role, opts.sid
-    peer_role = "slave" if role == "master" else "master"
+    peer_role = peer_of(role)
     tune_for_real_time()
     round_trip = scenario.link.m2s_delay_s + scenario.link.s2m_delay_s
     report: dict[str, Any] = {"role": role, "sid": sid, "exit": "starting"}
@@ -136,6 +137,7 @@ def run_node_process(
         header={"role": role, "scenario": scenario.name, "runtime": "realtime", "sid": sid},
     )
     node: EndpointNode | None = None
+    record = LoopRecord()
     incarnation = new_incarnation()
     report["incarnation"] = incarnation
     try:
@@ -153,7 +155,7 @@ def run_node_process(
             )
             token = declare_alive(session, sid, role, incarnation)
             stack.callback(token.undeclare)
-            needed = {peer_role, "link"} if opts.via_link else {peer_role}
+            needed: set[str] = {peer_role, "link"} if opts.via_link else {peer_role}
             if role == "slave" and scenario.human.source != "none":
                 needed.add("human")  # the arm must know where the human is before it moves
             writer.event("waiting", wall=time.time(), needed=sorted(needed))
@@ -174,7 +176,8 @@ def run_node_process(
                 box = stack.enter_context(Mailbox(session, f"teleop/{sid}/{name}", 64, time.time))
                 io.side_inputs.append((box, handler))
             writer.event("engaged", wall=time.time(), t=0.0, incarnation=incarnation)
-            status, reason = _loop(scenario, node, io, stop, opts, report)
+            record.io = io
+            status, reason = _loop(scenario, node, io, stop, opts, record)
             report["exit"] = reason
             writer.event("finished", wall=time.time(), t=node.t_s, reason=reason)
             return status
@@ -182,6 +185,7 @@ def run_node_process(
         report["exit"] = f"error: {type(exc).__name__}: {exc}"
         raise
     finally:
+        report.update(record.report())
         if node is not None:
             report.update(_node_report(node))
             from zenoh_teleop.common.record.run_folder import write_camera_pictures
@@ -267,21 +271,17 @@ def _loop(
     io: _NodeIo,
     stop: StopFlag,
     opts: NodeProcessOptions,
-    report: dict[str, Any],
+    record: LoopRecord,
 ) -> tuple[int, str]:
     duration = scenario.run.duration_s
-    rate = RateLoop(node.dt_s)
-    delays: list[float] = []
-    report["delays_s"] = delays
+    rate = record.rate = RateLoop(node.dt_s)
+    delays = record.delays_s
     status_period = 1.0 / opts.status_hz
-    next_status = time.monotonic()
-    report["rate"] = rate
-    report["io"] = io
+    next_status = next_liveliness = time.monotonic()
     _follow_peer(node, io.watch)
-    tick = 0
     while True:
-        tick += 1
-        if tick % 10 == 0:  # liveliness at 50 Hz: a dead peer holds the slave at once
+        if time.monotonic() >= next_liveliness:  # a dead peer holds the slave at once
+            next_liveliness = time.monotonic() + LIVELINESS_PERIOD_S
             _follow_peer(node, io.watch)
             _handle_commands(node, io)
             _log_rejections(node, io)
@@ -338,27 +338,32 @@ def _node_report(node: EndpointNode) -> dict[str, Any]:
 
 
 def _write_json(path: Path, report: dict[str, Any]) -> None:
-    from zenoh_teleop.common.record.summary import to_json_ready
+    from zenoh_teleop.common.record.json_file import write_json
 
-    out = dict(report)
-    io = out.pop("io", None)
-    if io is not None:
-        out["engage_requests"] = io.engage_requests
-        out["bad_commands"] = io.bad_commands
-    delays = out.pop("delays_s", [])
-    out["peer_delay_ms"] = _delay_stats_ms(delays)
-    rate = out.pop("rate", None)
-    if rate is not None:
-        st = rate.stats
-        out["loop"] = {
-            "rate_hz": st.achieved_rate_hz,
-            "overrun_frac": st.overrun_frac,
-            "ticks": st.ticks,
-            "overruns": st.overruns,
-            "lateness_median_ms": st.lateness_median_s * 1e3,
-            "lateness_p99_ms": st.lateness_p99_s * 1e3,
-        }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(to_json_ready(out), indent=2) + "\n")
-    tmp.replace(path)
+    write_json(path, report)
+
+
+@dataclass
+class LoopRecord:
+    """What the control loop measured; :meth:`report` turns it into plain report values."""
+
+    rate: RateLoop | None = None
+    io: _NodeIo | None = None
+    delays_s: list[float] = field(default_factory=list)  # peer delay per accepted message (s)
+
+    def report(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"peer_delay_ms": _delay_stats_ms(self.delays_s)}
+        if self.io is not None:
+            out["engage_requests"] = self.io.engage_requests
+            out["bad_commands"] = self.io.bad_commands
+        if self.rate is not None:
+            st = self.rate.stats
+            out["loop"] = {
+                "rate_hz": st.achieved_rate_hz,
+                "overrun_frac": st.overrun_frac,
+                "ticks": st.ticks,
+                "overruns": st.overruns,
+                "lateness_median_ms": st.lateness_median_s * 1e3,
+                "lateness_p99_ms": st.lateness_p99_s * 1e3,
+            }
+        return out

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,6 +19,7 @@ import pytest
 from numpy.typing import NDArray
 
 from zenoh_teleop.common.config import Scenario, build_scenario, load_scenario
+from zenoh_teleop.common.record.json_file import to_json_ready
 from zenoh_teleop.common.record.summary import (
     SUMMARY_VERSION,
     build_summary,
@@ -25,7 +27,6 @@ from zenoh_teleop.common.record.summary import (
     expected_steady_state,
     rest_pose,
     steady_state,
-    to_json_ready,
     tracking,
 )
 from zenoh_teleop.common.record.telemetry import TelemetryLog
@@ -305,3 +306,13 @@ def test_tracking_of_logs_that_do_not_overlap_is_nan() -> None:
     assert set(out) == {"rmse_m", "max_err_m", "rmse_rad", "rmse_z_m"}
     for value in out.values():
         assert math.isnan(value)
+
+
+def test_write_json_is_strict_and_leaves_no_temporary_file(tmp_path: Path) -> None:
+    from zenoh_teleop.common.record.json_file import write_json
+
+    path = write_json(tmp_path / "r.json", {"a": math.nan, "b": np.float64(2.5), "c": np.ones(2)})
+    assert path.read_text() == '{\n  "a": null,\n  "b": 2.5,\n  "c": [\n    1.0,\n    1.0\n  ]\n}\n'
+    with pytest.raises(TypeError):
+        write_json(tmp_path / "bad.json", {"x": object()})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.json"]

@@ -23,4 +23,3 @@ def test_returns_false_at_the_deadline_without_what() -> None:
 def test_raises_naming_what_it_waited_for() -> None:
     with pytest.raises(TimeoutError, match="waiting for the peer"):
         wait_until(lambda: False, timeout_s=0.01, what="the peer", poll_s=0.001)
-
