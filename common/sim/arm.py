@@ -45,14 +45,12 @@ the Jacobian in base axes; both are handled here and checked by finite differenc
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import math
 import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
 
 import numpy as np
 from numpy.typing import NDArray
@@ -75,12 +73,12 @@ from zenoh_teleop.common.sim.arm_assets import (
     tool_urdf_block,
 )
 from zenoh_teleop.common.sim.quiet import silenced_c_output
+from zenoh_teleop.common.sim.world import BulletWorld
 from zenoh_teleop.common.vision.camera import PinholeCamera
 
 with silenced_c_output():  # PyBullet prints a build banner when imported
     import pybullet
     import pybullet_data
-    from pybullet_utils.bullet_client import BulletClient
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
@@ -384,7 +382,7 @@ class ContactState:
     other_links_touching: int
 
 
-class ArmWorld:
+class ArmWorld(BulletWorld):
     """A PyBullet DIRECT world with the arm, its tool and F/T sensor, the surface and the camera.
 
     Each instance owns its own physics client. Usable as a context manager; :meth:`close` is
@@ -395,9 +393,6 @@ class ArmWorld:
     def __init__(self, spec: ArmWorldSpec, ft_rng: np.random.Generator) -> None:
         self._spec = spec
         self._ft_rng = ft_rng
-        self._dt = 1.0 / spec.physics_hz
-        self._steps = 0
-        self._closed = False
         self._tool_load = spec.tool.load()
         self._g_wo = spec.surface.pose()
         self._landmarks_o = np.array(spec.surface.landmarks_o, dtype=float)
@@ -414,13 +409,8 @@ class ArmWorld:
         self._com: tuple[Vec3, Rows3x3] | None = None
         self._com_to_tip = spec.tool.length_m - spec.tool.com_m  # along z_s (m)
         self._tau = [0.0] * DOF
-        with silenced_c_output():  # ... and argv[0]= on every connect
-            self._client = BulletClient(connection_mode=pybullet.DIRECT)
-        try:
-            self._setup()
-        except BaseException:
-            self.close()
-            raise
+        super().__init__(spec.physics_hz)
+        self._build(self._setup)
 
     # ------------------------------------------------------------------ construction
 
@@ -571,21 +561,6 @@ class ArmWorld:
     def spec(self) -> ArmWorldSpec:
         """The world's specification."""
         return self._spec
-
-    @property
-    def dt_s(self) -> float:
-        """Physics time step (s)."""
-        return self._dt
-
-    @property
-    def time_s(self) -> float:
-        """Physics time since start (s)."""
-        return self._steps * self._dt
-
-    @property
-    def client(self) -> BulletClient:
-        """This world's PyBullet client (for a renderer)."""
-        return self._client
 
     @property
     def robot_id(self) -> int:
@@ -930,25 +905,8 @@ class ArmWorld:
 
     # ------------------------------------------------------------------ lifecycle
 
-    def close(self) -> None:
-        """Disconnect the physics client (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
+    def _on_close(self) -> None:
         self._invalidate()
-        with contextlib.suppress(pybullet.error):  # the server may already be gone
-            self._client.disconnect()
-
-    def __enter__(self) -> ArmWorld:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def _joint_vector(name: str, value: object) -> Array:

@@ -25,12 +25,10 @@ renderer may also use ``getLinkState(robot_id, CAMERA_LINK)``).
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from types import TracebackType
 
 import numpy as np
 
@@ -38,10 +36,10 @@ from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, rotz
 from zenoh_teleop.common.sim.quiet import silenced_c_output
+from zenoh_teleop.common.sim.world import BulletWorld
 
 with silenced_c_output():  # PyBullet prints a build banner when imported
     import pybullet
-    from pybullet_utils.bullet_client import BulletClient
 
 CAMERA_LINK = 3  # index of the body (= camera) link in the robot multibody
 _JOINTS = (0, 1, 2, 3)  # prismatic x, y, z, revolute about body z (= world -z)
@@ -133,7 +131,7 @@ def _yaw_of_z_rotation(g_co: Array) -> float:
     return angle
 
 
-class QuadrotorWorld:
+class QuadrotorWorld(BulletWorld):
     """A PyBullet DIRECT world with one target and one 4-DOF camera-carrying quadrotor.
 
     Each instance owns its own physics client, so several worlds coexist in one process.
@@ -159,16 +157,8 @@ class QuadrotorWorld:
         self._spec = spec
         self._points_o = points
         self._points_o.setflags(write=False)
-        self._dt = 1.0 / float(spec.physics_hz)
-        self._steps = 0
-        self._closed = False
-        with silenced_c_output():  # ... and argv[0]= on every connect
-            self._client = BulletClient(connection_mode=pybullet.DIRECT)
-        try:
-            self._setup(g_co0)
-        except BaseException:
-            self.close()
-            raise
+        super().__init__(spec.physics_hz)
+        self._build(lambda: self._setup(g_co0))
 
     def _setup(self, g_co0: Array) -> None:
         c = self._client
@@ -306,21 +296,6 @@ class QuadrotorWorld:
         return self._points_o
 
     @property
-    def dt_s(self) -> float:
-        """Physics time step (s)."""
-        return self._dt
-
-    @property
-    def time_s(self) -> float:
-        """Physics time since start (s)."""
-        return self._steps * self._dt
-
-    @property
-    def client(self) -> BulletClient:
-        """This world's PyBullet client (for a renderer)."""
-        return self._client
-
-    @property
     def robot_id(self) -> int:
         """Body id of the robot; its link :data:`CAMERA_LINK` frame is the camera frame."""
         return self._robot_id
@@ -415,22 +390,5 @@ class QuadrotorWorld:
 
     # ---------------------------------------------------------------- lifecycle
 
-    def close(self) -> None:
-        """Disconnect the physics client (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
+    def _on_close(self) -> None:
         self._q = None
-        with contextlib.suppress(pybullet.error):  # the server may already be gone
-            self._client.disconnect()
-
-    def __enter__(self) -> QuadrotorWorld:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
