@@ -44,6 +44,7 @@ import re
 import shlex
 import shutil
 import signal
+import socket
 import sys
 import threading
 import time
@@ -81,6 +82,8 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "seed",
 )
 TAIL_COLUMNS: tuple[str, ...] = ("wall_s", "point_id")  # point_id last: a cut line lacks it
+#: Where a point ran: a runner may return it under this key (not a CSV column; sweep.json).
+RAN_ON = "ran_on"
 
 #: The bench's default grid: 4 x 10 points like the issue's "4 laws x 10 delays" target, on
 #: keys that exist today (the delay-robust ``control.law`` is not in the config yet).
@@ -89,6 +92,22 @@ BENCH_GRID: tuple[str, ...] = ("control.damping_m=0,2,5,10", "link.m2s_delay_s=0
 
 class SweepError(ConfigError):
     """A bad ``--grid``, a conflicting option, or a sweep folder that is in use."""
+
+
+class PointExecutor(cf.Executor):
+    """An executor that runs points elsewhere (``common/sweep_dask.py``: a Dask cluster).
+
+    ``submit(runner, task)`` returns a future of the runner's metrics, which may carry
+    :data:`RAN_ON`; a point that raises may carry :data:`RAN_ON` as an attribute.
+    """
+
+    def slots(self) -> int:
+        """Points it can run at once now (its workers' threads)."""
+        raise NotImplementedError
+
+    def describe(self) -> dict[str, Any]:
+        """What it is, for ``sweep.json`` ``executor``."""
+        raise NotImplementedError
 
 
 # --------------------------------------------------------------------------- grid parsing
@@ -584,6 +603,8 @@ class SweepReport:
     rows_not_in_grid: int = 0
     wall_s: float = 0.0
     sim_s_computed: float = 0.0
+    executor: dict[str, Any] = field(default_factory=lambda: {"kind": "local"})
+    ran_on: dict[str, Any] = field(default_factory=dict)  # point_id -> where it ran
 
     @property
     def sim_s_per_wall_s(self) -> float:
@@ -614,7 +635,8 @@ class SweepReport:
             "sim_s_computed": self.sim_s_computed,
             "sim_s_per_wall_s": self.sim_s_per_wall_s,
             "rows_not_in_grid": self.rows_not_in_grid,
-            "rows": self.rows,
+            "executor": self.executor,
+            "rows": [{**r, RAN_ON: self.ran_on.get(r["point_id"])} for r in self.rows],
         }
 
 
@@ -664,6 +686,15 @@ def _typed_rows(plan: SweepPlan, results: ResultsFile) -> tuple[list[dict[str, A
     return rows, len(by_id) - len(rows)
 
 
+def _previous_ran_on(out: Path) -> dict[str, Any]:
+    """point_id -> where it ran, from an earlier ``sweep.json`` in ``out`` ({} if none)."""
+    try:
+        rows = json.loads((out / "sweep.json").read_text()).get("rows", [])
+        return {r["point_id"]: r[RAN_ON] for r in rows if r.get(RAN_ON) is not None}
+    except (OSError, ValueError, AttributeError, KeyError, TypeError):
+        return {}
+
+
 def _write_json(path: Path, data: Mapping[str, Any]) -> None:
     from common.summary import to_json_ready
 
@@ -676,6 +707,18 @@ def _status(interrupted: bool, report: SweepReport, n_pending: int) -> str:
     if interrupted or report.computed + len(report.failed) < n_pending:
         return "interrupted"
     return "failed" if report.failed else "complete"
+
+
+def _progress_status(
+    report: SweepReport, executor: cf.Executor | None, left: int, unstable: int
+) -> str:
+    """``done/total points, running, left, unstable, failed`` for the progress bar."""
+    slots = executor.slots() if isinstance(executor, PointExecutor) else report.workers
+    return (
+        f"{report.skipped + report.computed}/{len(report.plan.points)} points, "
+        f"{min(slots, left)} running, {left} left, {unstable} unstable, "
+        f"{len(report.failed)} failed"
+    )
 
 
 def run_sweep(
@@ -693,7 +736,8 @@ def run_sweep(
     """Run the points of ``plan`` not yet in ``out/sweep.csv``; write ``out/sweep.json``.
 
     ``runner`` runs one point (default: :func:`run_point` in a spawned worker process);
-    ``executor`` replaces the process pool (tests pass a thread pool and a fake runner).
+    ``executor`` replaces the process pool (tests pass a thread pool and a fake runner; a
+    :class:`PointExecutor` runs points on a cluster and says where each ran).
     ``on_row`` sees each typed row as it is written. A ``KeyboardInterrupt`` (also one
     raised by ``on_row``) stops the sweep: queued points are cancelled, ``sweep.json`` is
     written with status ``interrupted``, and the exception propagates.
@@ -717,7 +761,11 @@ def run_sweep(
             command,
             _utc_now(),
             skipped=len(plan.points) - len(pending),
+            ran_on=_previous_ran_on(out),
         )
+        if isinstance(executor, PointExecutor):
+            report.executor = executor.describe()
+        here = {"worker": "local", "host": socket.gethostname()}
         started = time.perf_counter()
         bar = ProgressBar(f"sweep {plan.scenario_name}", stream) if show_progress else None
         unstable = sum(1 for r in results.rows if r.get("stable") == "false")
@@ -743,8 +791,10 @@ def run_sweep(
                     metrics = future.result()
                 except Exception as exc:  # a crashed point must not stop the others
                     failure = {"point_id": point.point_id, "values": dict(point.values)}
-                    report.failed.append({**failure, "error": repr(exc)})
+                    where = getattr(exc, RAN_ON, None)
+                    report.failed.append({**failure, "error": repr(exc), RAN_ON: where})
                     continue
+                report.ran_on[point.point_id] = metrics.pop(RAN_ON, here)
                 row = {"index": point.index, **dict(point.values), **metrics}
                 row["point_id"] = point.point_id
                 results.append({c: _cell(row.get(c)) for c in row_columns(plan.keys, metrics)})
@@ -753,12 +803,9 @@ def run_sweep(
                 report.sim_s_computed += reached if math.isfinite(reached) else 0.0
                 unstable += 0 if metrics.get("stable") else 1
                 if bar is not None:
-                    bar.update(
-                        report.computed + len(report.failed),
-                        len(pending),
-                        f"{report.skipped + report.computed}/{len(plan.points)} points, "
-                        f"{unstable} unstable, {len(report.failed)} failed",
-                    )
+                    finished = report.computed + len(report.failed)
+                    status = _progress_status(report, executor, len(pending) - finished, unstable)
+                    bar.update(finished, len(pending), status)
                 if on_row is not None:
                     on_row(row)
         except KeyboardInterrupt:
@@ -833,6 +880,9 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-plots", action="store_true", help="skip the stability maps")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    from common.sweep_dask import add_cluster_arguments
+
+    add_cluster_arguments(parser)
 
 
 def _command_line(args: argparse.Namespace, out: Path) -> str:
@@ -849,7 +899,22 @@ def _command_line(args: argparse.Namespace, out: Path) -> str:
     for flag in ("seed_per_point", "keep_runs", "no_plots", "quiet"):
         if getattr(args, flag, False):
             parts.append("--" + flag.replace("_", "-"))
-    return shlex.join(parts)
+    from common.sweep_dask import command_args
+
+    return shlex.join(parts + command_args(args))
+
+
+def _run_here_or_on_cluster(
+    args: argparse.Namespace, plan: SweepPlan, out: Path, command: str
+) -> SweepReport:
+    """The local pool, or the Dask executor ``--scheduler``/``--cluster`` ask for."""
+    kw: dict[str, Any] = {"show_progress": not args.quiet, "command": command}
+    from common.sweep_dask import cluster_executor, cluster_requested
+
+    if not cluster_requested(args):
+        return run_sweep(plan, out, workers=args.workers, keep_runs=args.keep_runs, **kw)
+    with cluster_executor(args) as executor:
+        return run_sweep(plan, out, workers=max(1, executor.slots()), executor=executor, **kw)
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
@@ -858,17 +923,15 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     Raises :class:`ConfigError` for a bad grid or config (before any point runs) and lets
     ``KeyboardInterrupt`` through after writing ``sweep.json``.
     """
+    if getattr(args, "job_script", False):
+        from common.sweep_jobqueue import job_script
+
+        print(job_script(args), end="")
+        return _EXIT_OK
     plan = build_plan(args.scenario, args.grid, args.overrides, args.duration, args.seed_per_point)
     out = args.out if args.out is not None else default_sweep_dir(plan)
     print(f"sweep folder: {out} ({len(plan.points)} points)", flush=True)
-    report = run_sweep(
-        plan,
-        out,
-        workers=args.workers,
-        keep_runs=args.keep_runs,
-        show_progress=not args.quiet,
-        command=_command_line(args, out),
-    )
+    report = _run_here_or_on_cluster(args, plan, out, _command_line(args, out))
     if not args.no_plots and report.rows:
         from common.sweep_plots import plot_stability_maps
 
