@@ -19,6 +19,8 @@ configuration (scenario content, ``--set`` overrides, grid values and duration),
 the same command again skips every point already in ``sweep.csv``. ``DIR/sweep.lock`` keeps
 two sweeps out of one folder. Because workers are spawned, a script that calls
 :func:`run_sweep` must guard its entry point with ``if __name__ == "__main__":``.
+``--scheduler``/``--cluster`` run the points on Dask workers instead (``common/sweep_dask.py``);
+where each point ran is appended to ``DIR/ran_on.jsonl`` and kept in ``sweep.json`` rows.
 
 Row units: ``duration_s`` (simulated s reached; shorter when the run went unstable),
 ``tracking_rmse_m``/``tracking_rmse_z_m`` (m), ``steady_force_error`` (dimensionless,
@@ -686,13 +688,23 @@ def _typed_rows(plan: SweepPlan, results: ResultsFile) -> tuple[list[dict[str, A
     return rows, len(by_id) - len(rows)
 
 
-def _previous_ran_on(out: Path) -> dict[str, Any]:
-    """point_id -> where it ran, from an earlier ``sweep.json`` in ``out`` ({} if none)."""
-    try:
-        rows = json.loads((out / "sweep.json").read_text()).get("rows", [])
-        return {r["point_id"]: r[RAN_ON] for r in rows if r.get(RAN_ON) is not None}
-    except (OSError, ValueError, AttributeError, KeyError, TypeError):
-        return {}
+def _load_ran_on(path: Path) -> dict[str, Any]:
+    """point_id -> where it ran, from ``ran_on.jsonl`` (appended per row; {} if absent).
+
+    Lines a kill cut short are skipped; a later line for a point wins.
+    """
+    found: dict[str, Any] = {}
+    with contextlib.suppress(OSError):
+        for line in path.read_text().splitlines():
+            with contextlib.suppress(ValueError, TypeError, KeyError):
+                entry = json.loads(line)
+                found[str(entry["point_id"])] = entry[RAN_ON]
+    return found
+
+
+def _append_ran_on(path: Path, pid: str, where: Any) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps({"point_id": pid, RAN_ON: where}) + "\n")
 
 
 def _write_json(path: Path, data: Mapping[str, Any]) -> None:
@@ -761,7 +773,7 @@ def run_sweep(
             command,
             _utc_now(),
             skipped=len(plan.points) - len(pending),
-            ran_on=_previous_ran_on(out),
+            ran_on=_load_ran_on(out / "ran_on.jsonl"),
         )
         if isinstance(executor, PointExecutor):
             report.executor = executor.describe()
@@ -795,6 +807,7 @@ def run_sweep(
                     report.failed.append({**failure, "error": repr(exc), RAN_ON: where})
                     continue
                 report.ran_on[point.point_id] = metrics.pop(RAN_ON, here)
+                _append_ran_on(out / "ran_on.jsonl", point.point_id, report.ran_on[point.point_id])
                 row = {"index": point.index, **dict(point.values), **metrics}
                 row["point_id"] = point.point_id
                 results.append({c: _cell(row.get(c)) for c in row_columns(plan.keys, metrics)})
@@ -905,13 +918,13 @@ def _command_line(args: argparse.Namespace, out: Path) -> str:
 
 
 def _run_here_or_on_cluster(
-    args: argparse.Namespace, plan: SweepPlan, out: Path, command: str
+    args: argparse.Namespace, plan: SweepPlan, out: Path, command: str, remote: bool
 ) -> SweepReport:
-    """The local pool, or the Dask executor ``--scheduler``/``--cluster`` ask for."""
+    """The local pool, or (``remote``) the Dask executor ``--scheduler``/``--cluster`` ask for."""
     kw: dict[str, Any] = {"show_progress": not args.quiet, "command": command}
-    from common.sweep_dask import cluster_executor, cluster_requested
+    from common.sweep_dask import cluster_executor
 
-    if not cluster_requested(args):
+    if not remote:
         return run_sweep(plan, out, workers=args.workers, keep_runs=args.keep_runs, **kw)
     with cluster_executor(args) as executor:
         return run_sweep(plan, out, workers=max(1, executor.slots()), executor=executor, **kw)
@@ -923,7 +936,10 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     Raises :class:`ConfigError` for a bad grid or config (before any point runs) and lets
     ``KeyboardInterrupt`` through after writing ``sweep.json``.
     """
-    if getattr(args, "job_script", False):
+    from common.sweep_dask import check_cluster_options
+
+    remote = check_cluster_options(args)  # before any work, like a bad grid
+    if args.job_script:
         from common.sweep_jobqueue import job_script
 
         print(job_script(args), end="")
@@ -931,7 +947,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     plan = build_plan(args.scenario, args.grid, args.overrides, args.duration, args.seed_per_point)
     out = args.out if args.out is not None else default_sweep_dir(plan)
     print(f"sweep folder: {out} ({len(plan.points)} points)", flush=True)
-    report = _run_here_or_on_cluster(args, plan, out, _command_line(args, out))
+    report = _run_here_or_on_cluster(args, plan, out, _command_line(args, out), remote)
     if not args.no_plots and report.rows:
         from common.sweep_plots import plot_stability_maps
 

@@ -76,8 +76,9 @@ def add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
     sweep_jobqueue.add_jobqueue_arguments(parser)
 
 
-def cluster_requested(args: argparse.Namespace) -> bool:
-    """True if ``args`` ask for a cluster; :class:`ClusterError` on conflicting options."""
+def check_cluster_options(args: argparse.Namespace) -> bool:
+    """True if ``args`` ask for a cluster (then Dask must be installed); :class:`ClusterError`
+    on a conflicting or bad option or a missing extra."""
     sweep_jobqueue.job_options(args)  # rejects job options without --cluster
     remote = args.scheduler is not None or args.cluster is not None
     if args.scheduler is not None and args.cluster is not None:
@@ -90,6 +91,8 @@ def cluster_requested(args: argparse.Namespace) -> bool:
         raise ClusterError("--workers: only for the local pool (a cluster has its own workers)")
     if remote and args.keep_runs:
         raise ClusterError("--keep-runs: only for the local pool (workers keep no run folders)")
+    if remote:
+        _import_distributed()
     return remote
 
 
