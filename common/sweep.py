@@ -721,16 +721,21 @@ def _status(interrupted: bool, report: SweepReport, n_pending: int) -> str:
     return "failed" if report.failed else "complete"
 
 
-def _progress_status(
-    report: SweepReport, executor: cf.Executor | None, left: int, unstable: int
-) -> str:
-    """``done/total points, running, left, unstable, failed`` for the progress bar."""
+def _show_progress(
+    bar: Any, report: SweepReport, executor: cf.Executor | None, n_pending: int, unstable: int
+) -> None:
+    """Redraw ``bar`` (if any): points done/total, running, left, unstable, failed."""
+    if bar is None:
+        return
+    finished = report.computed + len(report.failed)
+    left = n_pending - finished
     slots = executor.slots() if isinstance(executor, PointExecutor) else report.workers
-    return (
+    status = (
         f"{report.skipped + report.computed}/{len(report.plan.points)} points, "
         f"{min(slots, left)} running, {left} left, {unstable} unstable, "
         f"{len(report.failed)} failed"
     )
+    bar.update(finished, n_pending, status)
 
 
 def run_sweep(
@@ -805,6 +810,7 @@ def run_sweep(
                     failure = {"point_id": point.point_id, "values": dict(point.values)}
                     where = getattr(exc, RAN_ON, None)
                     report.failed.append({**failure, "error": repr(exc), RAN_ON: where})
+                    _show_progress(bar, report, executor, len(pending), unstable)
                     continue
                 report.ran_on[point.point_id] = metrics.pop(RAN_ON, here)
                 _append_ran_on(out / "ran_on.jsonl", point.point_id, report.ran_on[point.point_id])
@@ -815,10 +821,7 @@ def run_sweep(
                 reached = _float(metrics.get("duration_s"))
                 report.sim_s_computed += reached if math.isfinite(reached) else 0.0
                 unstable += 0 if metrics.get("stable") else 1
-                if bar is not None:
-                    finished = report.computed + len(report.failed)
-                    status = _progress_status(report, executor, len(pending) - finished, unstable)
-                    bar.update(finished, len(pending), status)
+                _show_progress(bar, report, executor, len(pending), unstable)
                 if on_row is not None:
                     on_row(row)
         except KeyboardInterrupt:

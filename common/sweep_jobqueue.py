@@ -84,11 +84,11 @@ def command_args(args: argparse.Namespace) -> list[str]:
     return words
 
 
-def make_cluster(args: argparse.Namespace) -> Any:
+def make_cluster(args: argparse.Namespace, **extra: Any) -> Any:
     """A dask-jobqueue cluster object for ``args`` (starts its scheduler; submits nothing).
 
     Each job runs ``cores`` one-thread worker processes. Raises :class:`SweepError` if
-    dask-jobqueue is missing.
+    dask-jobqueue is missing. ``extra``: more keyword arguments of the cluster class.
     """
     try:
         import dask_jobqueue
@@ -110,12 +110,12 @@ def make_cluster(args: argparse.Namespace) -> Any:
         kwargs["queue"] = opts["queue"]
     if "account" in opts:
         kwargs[account_key] = opts["account"]
-    return cls(**kwargs)
+    return cls(**kwargs, **extra)
 
 
 def job_script(args: argparse.Namespace) -> str:
     """The script one job of ``args`` would run (its scheduler is started and closed)."""
-    cluster = make_cluster(args)
+    cluster = make_cluster(args, scheduler_options={"dashboard_address": "127.0.0.1:0"})
     try:
         return str(cluster.job_script())
     finally:
