@@ -420,8 +420,14 @@ def run_benchmarks(
     camera: bool = False,
     arm: bool = False,
     seconds: float = 20.0,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
-    """Run the selected benchmarks (all when none is selected)."""
+    """Run the selected benchmarks (all when none is selected); ``scheduler``: the sweep
+    benchmark runs on that Dask scheduler's workers against a local pool instead."""
+    if scheduler is not None and not sweep:
+        from common.sweep import SweepError
+
+        raise SweepError("--scheduler: only with --sweep")
     everything = not (sim or transport or sweep or camera or arm)
     report: dict[str, Any] = {}
     if sim or everything:
@@ -434,7 +440,11 @@ def run_benchmarks(
         report["camera"] = bench_camera_node()
     if arm or everything:
         report["arm"] = bench_arm(min(seconds, 15.0))
-    if sweep or everything:
+    if scheduler is not None:
+        from common.sweep_dask import bench_cluster_sweep
+
+        report["sweep_cluster"] = bench_cluster_sweep(scheduler)
+    elif sweep or everything:
         from common.sweep import bench_sweep
 
         report["sweep"] = bench_sweep()

@@ -200,6 +200,13 @@ def _parser() -> argparse.ArgumentParser:
         help="the arm slave's tick and EKF cost; teleop run arm-contact loop timing at 1 kHz",
     )
     bench.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
+    bench.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="with --sweep: points/min on this Dask scheduler's first 1 and 2 workers vs the "
+        "local pool",
+    )
     return parser
 
 
@@ -400,6 +407,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         camera=args.camera,
         arm=args.arm,
         seconds=args.seconds,
+        scheduler=args.scheduler,
     )
     print(json.dumps(report, indent=2))
     return EXIT_OK

@@ -83,10 +83,8 @@ def check_cluster_options(args: argparse.Namespace) -> bool:
     remote = args.scheduler is not None or args.cluster is not None
     if args.scheduler is not None and args.cluster is not None:
         raise ClusterError("--scheduler and --cluster: give one (--cluster starts its own)")
-    if args.scheduler is not None and not _ADDRESS_RE.match(args.scheduler):
-        raise ClusterError(
-            f"--scheduler {args.scheduler!r}: expected an address such as tcp://10.0.0.5:8786"
-        )
+    if args.scheduler is not None:
+        check_address(args.scheduler)
     if remote and args.workers is not None:
         raise ClusterError("--workers: only for the local pool (a cluster has its own workers)")
     if remote and args.keep_runs:
@@ -94,6 +92,15 @@ def check_cluster_options(args: argparse.Namespace) -> bool:
     if remote:
         _import_distributed()
     return remote
+
+
+def check_address(address: str) -> str:
+    """``address`` if it looks like a scheduler address, else :class:`ClusterError`."""
+    if not _ADDRESS_RE.match(address):
+        raise ClusterError(
+            f"--scheduler {address!r}: expected an address such as tcp://10.0.0.5:8786"
+        )
+    return address
 
 
 def command_args(args: argparse.Namespace) -> list[str]:
@@ -321,11 +328,15 @@ def bench_cluster_sweep(
 ) -> dict[str, Any]:
     """Points per minute on the scheduler's first 1 and 2 workers and on a local pool of as
     many processes, in the same run (local pool start-up included, as in ``teleop sweep``;
-    Dask workers are long-lived and warmed first). ``overhead_per_point_s``: the Dask
-    sweep's idle slot time per point minus the local pool's; ``overhead_frac`` divides it by
-    the mean point's wall time (target < 5 %)."""
+    Dask workers are long-lived and warmed first).
+
+    ``idle_per_point_s``: slot time per point not spent in the point (workers x wall - sum of
+    the points' wall_s, over points: start-up, transfer, scheduling, the last round's tail);
+    ``overhead_vs_local_s``: Dask's minus the local pool's; ``dask_overhead_frac``: Dask's
+    over the mean point's wall time (the issue's target: < 5 % for 30 s points).
+    """
     plan = build_plan(scenario, grid, (), duration_s)
-    client = connect(address)
+    client = connect(check_address(address))
     try:
         expected = environment()
         info = {"kind": "dask", "scheduler": address, "workers": check_workers(client, expected)}
@@ -342,13 +353,13 @@ def bench_cluster_sweep(
                 local = _timed(plan, n, None, Path(tmp))
                 executor = DaskPointExecutor(client, expected, info, addresses[:n])
                 dask = _timed(plan, n, executor, Path(tmp))
-                overhead = dask["idle_per_point_s"] - local["idle_per_point_s"]
+                point = dask["point_wall_s_mean"]
                 result[f"workers_{n}"] = {
                     "local": local,
                     "dask": dask,
-                    "overhead_per_point_s": overhead,
-                    "overhead_frac": overhead / dask["point_wall_s_mean"]
-                    if dask["point_wall_s_mean"] > 0
+                    "overhead_vs_local_s": dask["idle_per_point_s"] - local["idle_per_point_s"],
+                    "dask_overhead_frac": dask["idle_per_point_s"] / point
+                    if point > 0
                     else math.nan,
                 }
         return result
