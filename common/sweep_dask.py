@@ -24,9 +24,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import importlib.metadata
 import importlib.util
+import itertools
 import math
 import os
 import platform
@@ -128,6 +130,13 @@ def code_digest(packages: Sequence[str] = PACKAGES) -> str:
     return digest.hexdigest()[:16]
 
 
+@functools.cache
+def _loaded_code_digest() -> str:
+    """:func:`code_digest` once per process: the sources as this process first saw them (a
+    long-lived worker keeps running the code it imported even if the files change later)."""
+    return code_digest()
+
+
 def environment() -> dict[str, str]:
     """What a point's result depends on besides its configuration: versions and code digest."""
     env: dict[str, str] = {}
@@ -136,7 +145,7 @@ def environment() -> dict[str, str]:
             env[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             env[name] = "not installed"
-    env["code"] = code_digest()
+    env["code"] = _loaded_code_digest()
     env["python"] = platform.python_version()
     return env
 
@@ -162,12 +171,13 @@ def run_on_worker(
 ) -> dict[str, Any]:
     """Run one point on this Dask worker: check the environment, compute in a local scratch
     folder, and return the runner's metrics with :data:`RAN_ON` (worker address, name, host,
-    pid); a raised exception carries :data:`RAN_ON` as an attribute."""
+    pid, ``started``/``finished`` Unix times in s); a raised exception carries :data:`RAN_ON`
+    as an attribute."""
     from distributed import get_worker
 
     worker = get_worker()
     where: dict[str, Any] = {"worker": worker.address, "name": str(worker.name)}
-    where |= {"host": socket.gethostname(), "pid": os.getpid()}
+    where |= {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()}
     bad = mismatch(expected, environment())
     scratch = Path(tempfile.mkdtemp(prefix="teleop-point-", dir=worker.local_directory))
     try:
@@ -181,6 +191,7 @@ def run_on_worker(
         raise
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+        where["finished"] = time.time()
     return {**metrics, RAN_ON: where}
 
 
@@ -295,6 +306,23 @@ def cluster_executor(args: argparse.Namespace) -> Iterator[DaskPointExecutor]:
 # --------------------------------------------------------------------------- bench
 
 
+def worker_gap_s(ran_on: Sequence[Mapping[str, Any]]) -> float:
+    """Mean time (s) from one point's end to the next one's start on the same worker: what
+    scheduling and transfer add per point, without the last round's imbalance. NaN if no
+    worker ran two points.
+
+    >>> worker_gap_s([{"worker": "a", "started": 0.0, "finished": 10.0},
+    ...               {"worker": "a", "started": 10.5, "finished": 20.0}])
+    0.5
+    """
+    by_worker: dict[str, list[tuple[float, float]]] = {}
+    for r in ran_on:
+        by_worker.setdefault(str(r["worker"]), []).append((r["started"], r["finished"]))
+    spans = [sorted(s) for s in by_worker.values()]
+    gaps = [b[0] - a[1] for s in spans for a, b in itertools.pairwise(s)]
+    return sum(gaps) / len(gaps) if gaps else math.nan
+
+
 def _timed(plan: Any, workers: int, executor: PointExecutor | None, tmp: Path) -> dict[str, float]:
     out = Path(tempfile.mkdtemp(dir=tmp))
     started = time.perf_counter()
@@ -302,7 +330,9 @@ def _timed(plan: Any, workers: int, executor: PointExecutor | None, tmp: Path) -
     wall = time.perf_counter() - started
     compute = sum(float(r.get("wall_s") or 0.0) for r in report.rows)
     n = len(plan.points)
+    stamped = [w for w in report.ran_on.values() if "started" in w]
     return {
+        "gap_between_points_s": worker_gap_s(stamped) if stamped else math.nan,
         "wall_s": wall,
         "points_per_min": 60.0 * len(report.rows) / wall,
         "failed": float(len(report.failed)),
@@ -334,6 +364,8 @@ def bench_cluster_sweep(
     the points' wall_s, over points: start-up, transfer, scheduling, the last round's tail);
     ``overhead_vs_local_s``: Dask's minus the local pool's; ``dask_overhead_frac``: Dask's
     over the mean point's wall time (the issue's target: < 5 % for 30 s points).
+    ``gap_between_points_s`` (Dask only: workers stamp each point): mean time from one point's
+    end to the next one's start on a worker; ``dask_gap_frac``: over the mean point.
     """
     plan = build_plan(scenario, grid, (), duration_s)
     client = connect(check_address(address))
@@ -359,6 +391,9 @@ def bench_cluster_sweep(
                     "dask": dask,
                     "overhead_vs_local_s": dask["idle_per_point_s"] - local["idle_per_point_s"],
                     "dask_overhead_frac": dask["idle_per_point_s"] / point
+                    if point > 0
+                    else math.nan,
+                    "dask_gap_frac": dask["gap_between_points_s"] / point
                     if point > 0
                     else math.nan,
                 }

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from common.sweep import PointTask, SweepError, add_sweep_arguments, build_plan, run_sweep
@@ -21,6 +22,7 @@ from common.sweep_dask import (
     command_args,
     environment,
     mismatch,
+    worker_gap_s,
 )
 from common.sweep_jobqueue import job_options
 
@@ -104,6 +106,17 @@ def test_code_digest_follows_every_source_file(
     assert code_digest(("no_such_package_here",)) != first
 
 
+def test_worker_gap_is_the_mean_pause_between_a_workers_consecutive_points() -> None:
+    spans = [
+        {"worker": "a", "started": 0.0, "finished": 10.0},
+        {"worker": "b", "started": 0.2, "finished": 30.0},  # b ran one point: no gap
+        {"worker": "a", "started": 20.5, "finished": 30.0},
+        {"worker": "a", "started": 10.25, "finished": 20.0},  # out of order on purpose
+    ]
+    assert worker_gap_s(spans) == pytest.approx((0.25 + 0.5) / 2)
+    assert np.isnan(worker_gap_s(spans[:2]))
+
+
 # --------------------------------------------------------------------------- job scripts
 
 
@@ -166,6 +179,11 @@ def test_a_raising_point_is_failed_and_the_sweep_goes_on(dask_client: Any, tmp_p
     data = json.loads((tmp_path / "sweep.json").read_text())
     assert data["executor"]["kind"] == "dask" and "environment" in data["executor"]
     assert {r["ran_on"]["worker"] for r in data["rows"]} <= workers
+    assert all(0 <= r["ran_on"]["finished"] - r["ran_on"]["started"] < 60 for r in data["rows"])
+    lines = (tmp_path / "ran_on.jsonl").read_text().splitlines()
+    assert sorted(json.loads(x)["point_id"] for x in lines) == sorted(
+        r["point_id"] for r in data["rows"]
+    )
     assert "4/6 points, 0 running, 0 left, 0 unstable, 2 failed" in stream.getvalue()
 
 
