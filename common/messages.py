@@ -58,6 +58,8 @@ import msgpack
 import numpy as np
 from numpy.typing import NDArray
 
+from common.seq_window import SeqWindow, SeqWindowSpec
+
 SCHEMA_VERSION: Final = 2
 
 ROLES: Final = frozenset({"master", "slave"})
@@ -270,6 +272,7 @@ class Rejection(StrEnum):
     FUTURE_TIMESTAMP = "future_timestamp"  # t > receiver wall clock + max_future_s
     OTHER_INCARNATION = "other_incarnation"  # inc is not the live one (a dead predecessor)
     STALE_SEQ = "stale_seq"  # seq <= last accepted seq (duplicate or reordered)
+    SEQ_JUMP = "seq_jump"  # seq or t beyond the bounded window of the last accepted message
     UNEXPECTED = "unexpected"  # safety net: an exception none of the checks foresaw
 
 
@@ -302,7 +305,9 @@ class StateDecoder:
     ``sid`` is our session, ``role`` the role we expect from the sender. ``max_future_s`` (s)
     is how far ahead of the receiver's wall clock the sender's ``t`` may be (clock skew).
 
-    Sequence numbers must increase strictly within one sender incarnation. The runtime tells
+    Sequence numbers must increase strictly within one sender incarnation, and by no more than
+    the bounded window of :class:`~common.seq_window.SeqWindow` allows (a forged huge ``seq``
+    is dropped as ``seq_jump``, never adopted). The runtime tells
     the decoder the peer's live incarnation (from its liveliness token
     ``teleop/<sid>/alive/<role>/<inc>``) with :meth:`expect_incarnation`; messages of any other
     incarnation (a dead predecessor's states still in the link) are dropped, and a new
@@ -317,6 +322,7 @@ class StateDecoder:
         role: str,
         bounds: PhysicalBounds | None = None,
         max_future_s: float = 5.0,
+        seq_window: SeqWindowSpec | None = None,
     ) -> None:
         if not isinstance(sid, str) or _SID_RE.fullmatch(sid) is None:
             raise MessageConfigError(
@@ -350,7 +356,7 @@ class StateDecoder:
         self._counts: dict[Rejection, int] = {}
         self._rejected_total = 0
         self._accepted = 0
-        self._last_seq: int | None = None
+        self._window = SeqWindow(seq_window)
         self._expected_inc: int | None = None
         self._accept_any_inc = True
         self._last_rejection: tuple[Rejection, str] | None = None
@@ -373,7 +379,12 @@ class StateDecoder:
     @property
     def last_seq(self) -> int | None:
         """Sequence number of the last accepted message (None before the first one)."""
-        return self._last_seq
+        return self._window.last_seq
+
+    @property
+    def seq_resyncs(self) -> int:
+        """How often the seq window re-anchored on a stream it had judged stale."""
+        return self._window.resyncs
 
     @property
     def last_rejection(self) -> tuple[Rejection, str] | None:
@@ -395,7 +406,7 @@ class StateDecoder:
         if inc == self._expected_inc:
             return False
         self._expected_inc = inc
-        self._last_seq = None
+        self._window.reset()
         return True
 
     def decode(self, data: object, now_wall_s: float | None = None) -> StateMessage | None:
@@ -414,7 +425,6 @@ class StateDecoder:
             self._reject(Rejection.UNEXPECTED, f"{type(exc).__name__}: {_short(exc)}")
             return None
         self._accepted += 1
-        self._last_seq = msg.seq
         return msg
 
     def _reject(self, reason: Rejection, detail: str) -> None:
@@ -521,8 +531,11 @@ class StateDecoder:
         # Order last: a malformed message is reported as malformed even when also stale.
         if not self._accept_any_inc and inc != self._expected_inc:
             raise _Rejected(Rejection.OTHER_INCARNATION, f"inc={inc}, live is {self._expected_inc}")
-        if self._last_seq is not None and seq <= self._last_seq:
-            raise _Rejected(Rejection.STALE_SEQ, f"seq={seq} <= last accepted {self._last_seq}")
+        verdict = self._window.judge(seq, t, now)
+        if verdict is not None:
+            reason = Rejection.STALE_SEQ if verdict == "stale" else Rejection.SEQ_JUMP
+            raise _Rejected(reason, self._window.detail(seq, t))
+        self._window.accept(seq, t, now)
 
         # One allocation for all six vectors; read-only so a frozen message stays immutable.
         arr = np.array(rows, dtype=np.float64)

@@ -204,6 +204,11 @@ def _stale(dec: StateDecoder) -> object:
     return encode(make_message(seq=5))
 
 
+def _forged_max_seq(dec: StateDecoder) -> object:
+    assert dec.decode(encode(make_message(seq=5)), NOW) is not None
+    return encode(make_message(seq=2**63 - 1))
+
+
 def _other_incarnation(dec: StateDecoder) -> object:
     dec.expect_incarnation(2)
     return encode(make_message(seq=6, inc=1))
@@ -293,6 +298,7 @@ CASES: dict[str, Case] = {
     "mode_case": Case(Rejection.BAD_MODE, lambda d: pack(wire(mode="Engaged"))),
     "future": Case(Rejection.FUTURE_TIMESTAMP, lambda d: pack(wire(t=NOW + 5.001))),
     "duplicate": Case(Rejection.STALE_SEQ, _stale),
+    "forged_max_seq": Case(Rejection.SEQ_JUMP, _forged_max_seq),
     "dead_incarnation": Case(Rejection.OTHER_INCARNATION, _other_incarnation),
     "hostile_object": Case(Rejection.UNEXPECTED, lambda d: HostileBytes(b"\x80")),
 }
