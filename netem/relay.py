@@ -14,7 +14,6 @@ minus planned delivery time) per direction and writes it, with the policy counte
 from __future__ import annotations
 
 import json
-import math
 import threading
 import time
 from collections.abc import Mapping
@@ -22,10 +21,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Protocol
 
-import numpy as np
 import zenoh
 
+from common.disk import write_text_atomic
 from common.net import declare_alive, net_state_key, state_key
+from common.reservoir import Reservoir
 from netem.delay_line import DelayLine
 from netem.policy import LinkDirectionSpec, LinkPolicy
 
@@ -56,7 +56,8 @@ class LinkRelay:
         self._policies = {
             d: LinkPolicy(specs[d], seed * 2 + i + 1) for i, d in enumerate(DIRECTIONS)
         }
-        self._errors_s: dict[str, list[float]] = {d: [] for d in DIRECTIONS}
+        # bounded: a reservoir per direction, whatever the run's length (issue 14)
+        self._errors_s = {d: Reservoir(seed=i) for i, d in enumerate(DIRECTIONS)}
         # BLOCK, not the nodes' DROP: the delivery thread may wait a little, but a message the
         # policy delivered must not vanish in the relay's own send queue (seen under CPU load).
         self._publishers = {
@@ -107,22 +108,18 @@ class LinkRelay:
                 batch = self._line.pop_due(time.monotonic())
             for direction, payload, planned in batch:
                 self._publishers[direction].put(payload)
-                self._errors_s[direction].append(time.monotonic() - planned)
+                self._errors_s[direction].add(time.monotonic() - planned)
 
     def stats(self) -> dict[str, Any]:
         """Counters and timing error per direction (ms)."""
         out: dict[str, Any] = {}
         for d, policy in self._policies.items():
-            err = np.asarray(self._errors_s[d]) * 1e3
+            err = self._errors_s[d].stats(scale=1e3)
             out[d] = {
                 "spec": asdict(policy.spec),
                 "counters": asdict(policy.counters),
                 "dropped": policy.counters.dropped,
-                "timing_error_ms": {
-                    "median": float(np.median(err)) if err.size else math.nan,
-                    "p99": float(np.percentile(err, 99)) if err.size else math.nan,
-                    "max": float(err.max()) if err.size else math.nan,
-                },
+                "timing_error_ms": {k: err[k] for k in ("median", "p99", "max")},
             }
         return out
 
@@ -148,10 +145,8 @@ class LinkRelay:
 def write_link_report(path: Path, report: Mapping[str, Any]) -> None:
     """Write ``link.json`` atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
     text = json.dumps(report, indent=2, default=str, allow_nan=True)
-    tmp.write_text(text.replace("NaN", "null") + "\n")
-    tmp.replace(path)
+    write_text_atomic(path, text.replace("NaN", "null") + "\n")
 
 
 def run_link_process(
