@@ -18,6 +18,7 @@ from common.launcher import RunAborted
 from common.net import NetConfigError, NetError
 
 EXIT_OK, EXIT_UNSTABLE, EXIT_USAGE, EXIT_NO_NODE, EXIT_ABORTED = 0, 1, 2, 3, 4
+EXIT_DISK_FULL = 6  # common.disk.EXIT_DISK_FULL
 DEFAULT_SCENARIO = "paper-experiment"
 
 
@@ -67,6 +68,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="teleop", description="Bilateral teleoperation with visual motion observers over Zenoh"
     )
+    parser.add_argument("--version", action="version", version=f"teleop {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a scenario (default: real time, distributed over Zenoh)")
@@ -78,6 +80,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--out", type=Path, default=None, help="run folder (default runs/<name>-<time>)"
+    )
+    run.add_argument(
+        "--force",
+        action="store_true",
+        help="reuse a non-empty --out folder: its contents are deleted first",
     )
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -204,20 +211,30 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario, args.overrides, args.duration)
+    from common.lifetime import StopSignals
+    from common.run_claim import claim_run_dir
     from common.run_folder import default_run_dir
 
+    scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else default_run_dir(scenario.name)
-    if args.sim_time:
-        from common.run_simtime import run_simtime
+    with claim_run_dir(out, force=args.force):
+        if args.sim_time:
+            from common.run_simtime import run_simtime
 
-        summary = run_simtime(scenario, out, show_progress=not args.quiet, plots=not args.no_plots)
-    else:
-        from common.launcher import run_distributed
+            stop_signals = StopSignals()
+            try:
+                with stop_signals:
+                    summary = run_simtime(
+                        scenario, out, show_progress=not args.quiet, plots=not args.no_plots
+                    )
+            finally:
+                stop_signals.restore()
+        else:
+            from common.launcher import run_distributed
 
-        summary = run_distributed(
-            scenario, out, show_progress=not args.quiet, plots=not args.no_plots
-        )
+            summary = run_distributed(
+                scenario, out, show_progress=not args.quiet, plots=not args.no_plots
+            )
     for warning in summary.get("warnings") or []:
         print(f"teleop: warning: {warning}", file=sys.stderr)
     print(f"run folder: {out}")
@@ -227,14 +244,24 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _child_stop_flag() -> Any:
+    """SIGINT/SIGTERM stop this process cleanly; so does its launcher's death (if any)."""
+    from common.lifetime import die_with_parent, parent_pid_from_env
+    from common.runtime.realtime import StopFlag
+
+    stop = StopFlag()
+    stop.install()
+    die_with_parent(parent_pid_from_env())
+    return stop
+
+
 def _cmd_node(args: argparse.Namespace) -> int:
     from common.app import build_role
-    from common.runtime.realtime import NodeProcessOptions, StopFlag, run_node_process
+    from common.runtime.realtime import NodeProcessOptions, run_node_process
 
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.sid}"
-    stop = StopFlag()
-    stop.install()
+    stop = _child_stop_flag()
     opts = NodeProcessOptions(
         role=args.command,
         sid=args.sid,
@@ -253,12 +280,10 @@ def _cmd_node(args: argparse.Namespace) -> int:
 
 def _cmd_link(args: argparse.Namespace) -> int:
     from common.link_spec import link_specs
-    from common.runtime.realtime import StopFlag
 
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.sid}"
-    stop = StopFlag()
-    stop.install()
+    stop = _child_stop_flag()
     specs = link_specs(scenario)
     if args.tcp:
         from netem.tcp_proxy import parse_route, run_tcp_proxy
@@ -298,12 +323,10 @@ def _cmd_link(args: argparse.Namespace) -> int:
 def _cmd_human(args: argparse.Namespace) -> int:
     from common.net import open_session
     from common.runtime.human_process import run_human_process
-    from common.runtime.realtime import StopFlag
 
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.sid}"
-    stop = StopFlag()
-    stop.install()
+    stop = _child_stop_flag()
     session = open_session(_net(args))
     try:
         return run_human_process(
@@ -377,17 +400,48 @@ def _cmd_router(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _cmd_export(args: argparse.Namespace) -> int:
-    from common.telemetry import export_mcap
+def _check_run_dir(command: str, run_dir: Path) -> None:
+    if not run_dir.is_dir():
+        raise ConfigError(f"{command}: {run_dir} is not a run folder (no such folder)")
 
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from common.plots import plot_run
+    from common.telemetry import TelemetryError
+
+    _check_run_dir("teleop plot", args.run_dir)
+    try:
+        paths = plot_run(args.run_dir)
+    except (TelemetryError, OSError, KeyError, ValueError) as exc:
+        print(f"teleop plot: cannot plot {args.run_dir}: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    for path in paths:
+        print(path)
+    return EXIT_OK
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from common.telemetry import TelemetryError, export_mcap
+
+    _check_run_dir("teleop export", args.run_dir)
     logs = {path.stem: path for path in sorted((args.run_dir / "telemetry").glob("*.msgpack"))}
     if not logs:
         print(f"teleop export: no telemetry/*.msgpack in {args.run_dir}", file=sys.stderr)
         return EXIT_USAGE
     out = args.mcap if args.mcap is not None else args.run_dir / "run.mcap"
-    export_mcap(logs, out)
+    try:
+        export_mcap(logs, out)
+    except (TelemetryError, OSError, KeyError, ValueError) as exc:
+        out.unlink(missing_ok=True)
+        print(f"teleop export: cannot export {args.run_dir}: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
     print(out)
     return EXIT_OK
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 200 else text[:197] + "..."
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -405,8 +459,41 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("zenoh-teleop")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _unknown_command(parser: argparse.ArgumentParser, argv: Sequence[str]) -> str | None:
+    """A "did you mean" line when the first word is no command (argparse only lists them)."""
+    import difflib
+
+    words = [a for a in argv if not a.startswith("-")]
+    if not words or not argv or argv[0].startswith("-"):
+        return None
+    choices = sorted(next(a for a in parser._actions if a.dest == "command").choices or {})
+    if words[0] in choices:
+        return None
+    close = difflib.get_close_matches(words[0], choices, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else f"; commands: {', '.join(choices)}"
+    return f"teleop: unknown command {words[0]!r}{hint}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    from common.disk import DiskFull, is_disk_full
+    from common.run_claim import RunFolderError
+
+    parser = _parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    unknown = _unknown_command(parser, argv)
+    if unknown is not None:
+        print(unknown, file=sys.stderr)
+        return EXIT_USAGE
+    args = parser.parse_args(argv)
     try:
         if args.command == "run":
             return _cmd_run(args)
@@ -425,11 +512,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(name)
             return EXIT_OK
         if args.command == "plot":
-            from common.plots import plot_run
-
-            for path in plot_run(args.run_dir):
-                print(path)
-            return EXIT_OK
+            return _cmd_plot(args)
         if args.command == "bench":
             return _cmd_bench(args)
         if args.command == "export":
@@ -448,13 +531,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (NetError, NetConfigError) as exc:
         print(f"teleop: network error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except RunFolderError as exc:
+        print(f"teleop: run folder: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except DiskFull as exc:
+        return _disk_full(exc.where, exc)
     except RunAborted as exc:
         print(f"teleop: run aborted: {exc}", file=sys.stderr)
         return EXIT_ABORTED
+    except OSError as exc:
+        if not is_disk_full(exc):
+            raise
+        return _disk_full(Path(exc.filename or "."), None)
     except KeyboardInterrupt:
         print("teleop: interrupted", file=sys.stderr)
         return 130
     raise AssertionError(args.command)  # argparse guarantees a known command
+
+
+def _disk_full(where: Path, exc: Any) -> int:
+    """One line (and the summary, when it could not be written) for a full disk."""
+    print(f"teleop: disk full: no space left on the device of {where}", file=sys.stderr)
+    summary = getattr(exc, "summary", None)
+    if summary is not None and not exc.summary_written:
+        from common.summary import to_json_ready
+
+        print(json.dumps(to_json_ready(summary)), file=sys.stderr)
+    return EXIT_DISK_FULL
 
 
 if __name__ == "__main__":

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import itertools
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar
+
+from common import config_input
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
@@ -50,6 +51,11 @@ def _check_number(key: str, value: float, meta: Mapping[str, Any]) -> None:
 
 def _coerce(key: str, raw: Any, default: Any, meta: Mapping[str, Any]) -> Any:
     """Convert a TOML value to the type of ``default`` and check it against ``meta``."""
+    try:
+        config_input.check_plain(key, raw)
+    except config_input.InputError as exc:
+        allowed = f"; allowed [{meta['lo']}, {meta['hi']}]" if "lo" in meta else ""
+        raise ConfigError(f"{exc}{allowed}") from None
     if "choices" in meta:
         if not isinstance(raw, str) or raw not in meta["choices"]:
             raise ConfigError(f"{key} = {raw!r}: must be one of {', '.join(meta['choices'])}")
@@ -609,8 +615,12 @@ def build_scenario(data: Mapping[str, Any], name: str = "custom") -> Scenario:
         sections = {s.name: s.from_table(data.get(s.name, {})) for s in _SECTIONS}
     except TypeError as exc:  # pragma: no cover - defensive: dataclass misuse
         raise ConfigError(str(exc)) from exc
+    try:
+        checked_name = config_input.check_scenario_name(data.get("name", name))
+    except config_input.InputError as exc:
+        raise ConfigError(str(exc)) from None
     return Scenario(
-        name=str(data.get("name", name)),
+        name=checked_name,
         description=str(data.get("description", "")),
         **sections,
     )
@@ -628,22 +638,34 @@ def load_scenario_data(name_or_path: str) -> dict[str, Any]:
     if name_or_path.endswith(".toml") or path.exists():
         if not path.is_file():
             raise ConfigError(f"scenario file {name_or_path!r} does not exist")
-        text = path.read_text()
-        default_name = path.stem
+        text = _guarded(config_input.read_scenario_text, path)
+        default_name = config_input.safe_name(path.stem)
     else:
         resource = resources.files("common") / "scenarios" / f"{name_or_path}.toml"
         if not resource.is_file():
-            raise ConfigError(
-                f"unknown scenario {name_or_path!r}; shipped: {', '.join(list_scenarios())}"
-            )
+            raise ConfigError(f"unknown scenario {name_or_path!r}{_did_you_mean(name_or_path)}")
         text = resource.read_text()
         default_name = name_or_path
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"scenario {name_or_path!r}: invalid TOML: {exc}") from exc
+    data = _guarded(config_input.parse_toml, text, f"scenario {name_or_path!r}")
     data.setdefault("name", default_name)
     return data
+
+
+def _did_you_mean(name: str) -> str:
+    import difflib
+
+    shipped = list_scenarios()
+    close = difflib.get_close_matches(name, shipped, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    return f"{hint}; shipped: {', '.join(shipped)}"
+
+
+def _guarded(check: Any, *args: Any) -> Any:
+    """``check(*args)`` with its :class:`~common.config_input.InputError` as a ConfigError."""
+    try:
+        return check(*args)
+    except config_input.InputError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
@@ -654,10 +676,8 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     parts = lhs.strip().split(".")
     if len(parts) != 2 or not all(parts):
         raise ConfigError(f"--set {text!r}: the key must be section.key")
-    try:
-        value = tomllib.loads(f"v = {rhs.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = rhs.strip()  # a bare word is taken as a string (e.g. control.attitude=bilateral)
+    # a bare word is taken as a string (e.g. control.attitude=bilateral)
+    value = _guarded(config_input.parse_set_value, lhs.strip(), rhs.strip())
     return parts[0], parts[1], value
 
 

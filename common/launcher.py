@@ -9,7 +9,9 @@ nodes finish it stops the link, merges every process's telemetry and report into
 ``summary.json`` and draws the plots.
 
 If a child dies, the others are stopped, the summary records which one and why
-(``aborted``), and :class:`RunAborted` is raised. Ctrl-C stops all children cleanly.
+(``aborted``), and :class:`RunAborted` is raised. Ctrl-C, SIGTERM and SIGHUP stop all
+children cleanly, with a summary; the children die with the launcher however it dies
+(:mod:`common.lifetime`). A full disk raises :class:`~common.disk.DiskFull`.
 Each child has its own session (process group) and its output in ``logs/<role>.log``.
 """
 
@@ -30,6 +32,8 @@ from typing import IO, Any
 import zenoh
 
 from common.config import Scenario
+from common.disk import DiskFull, is_disk_full, low_on_space
+from common.lifetime import PARENT_ENV, StopSignals, interrupt_reason
 from common.net import LivelinessWatch, NetConfig, free_tcp_port, open_session
 from common.progress import ProgressBar
 from common.run_folder import prepare_run_dir, write_summary
@@ -118,7 +122,7 @@ def _child_commands(
 def _start(cmd: list[str], log: IO[bytes]) -> subprocess.Popen[bytes]:
     # one BLAS thread: the nodes' small matrices gain nothing from more, and spare threads
     # spinning on 2 shared cores cost the 500-1000 Hz loops their deadlines
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_ENV: str(os.getpid())})
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     return subprocess.Popen(
         cmd,
@@ -201,13 +205,15 @@ def run_distributed(
     session = open_session(net, scenario.link.m2s_delay_s + scenario.link.s2m_delay_s)
     watch = LivelinessWatch(session, sid)
     statuses = _Statuses(session, sid)
+    stop_signals = StopSignals()
     try:
-        for role in roles:
-            with open(out / "logs" / f"{role}.log", "wb") as log:
-                procs[role] = _start(commands[role], log)
-        aborted = _supervise(scenario, out, procs, watch, statuses, bar)
-    except KeyboardInterrupt:
-        aborted = "interrupted by the user (Ctrl-C)"
+        with stop_signals:
+            for role in roles:
+                with open(out / "logs" / f"{role}.log", "wb") as log:
+                    procs[role] = _start(commands[role], log)
+            aborted = _supervise(scenario, out, procs, watch, statuses, bar)
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP (lifetime.Terminated)
+        aborted = interrupt_reason(exc)
     finally:
         _stop(procs, roles)
         exit_codes = {role: p.returncode for role, p in procs.items()}
@@ -216,15 +222,31 @@ def run_distributed(
         statuses.close()
         watch.close()
         session.close()
-    summary = merge_summary(scenario, out, exit_codes, aborted)
-    write_summary(out, summary)
-    if plots and summary.get("has_telemetry"):
-        from common.plots import plot_run
+    try:
+        summary = merge_summary(scenario, out, exit_codes, aborted)
+        _write_summary_or_disk_full(out, summary, aborted)
+        if plots and summary.get("has_telemetry"):
+            from common.plots import plot_run
 
-        plot_run(out)
+            plot_run(out)
+    finally:
+        stop_signals.restore()
     if aborted:
         raise RunAborted(aborted, summary)
     return summary
+
+
+def _write_summary_or_disk_full(out: Path, summary: dict[str, Any], aborted: str) -> None:
+    """``summary.json``; :class:`DiskFull` if it does not fit, or if the run ended for want of
+    space (the summary then written)."""
+    try:
+        write_summary(out, summary)
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise DiskFull(out, summary, written=False) from None
+        raise
+    if aborted and low_on_space(out):
+        raise DiskFull(out, summary, written=True)
 
 
 def _supervise(

@@ -1,13 +1,12 @@
 """The output folder of a run: resolved config, telemetry, summary, plots.
 
 Layout (ARCHITECTURE.md): ``config.toml``, ``telemetry/<role>.msgpack``, ``summary.json``,
-``plots/*.png``. The default folder is ``runs/<scenario>-<UTC timestamp>/``.
+``plots/*.png``. The default folder is ``runs/<scenario>-<UTC timestamp to the ms>/``.
 """
 
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -15,17 +14,14 @@ from typing import Any
 import tomli_w
 
 from common.config import Scenario
+from common.disk import write_text_atomic
+from common.run_claim import new_run_dir
 from common.summary import to_json_ready
 
 
 def default_run_dir(scenario_name: str, root: Path = Path("runs")) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    path = root / f"{scenario_name}-{stamp}"
-    n = 1
-    while path.exists():
-        n += 1
-        path = root / f"{scenario_name}-{stamp}-{n}"
-    return path
+    """A new, empty folder of this run's own (see :func:`common.run_claim.new_run_dir`)."""
+    return new_run_dir(scenario_name, root)
 
 
 def prepare_run_dir(out: Path, scenario: Scenario) -> Path:
@@ -42,11 +38,8 @@ def telemetry_dir(out: Path) -> Path:
 
 def write_summary(out: Path, summary: Mapping[str, Any]) -> Path:
     """Write ``summary.json`` atomically (a reader never sees half a file)."""
-    path = out / "summary.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(to_json_ready(dict(summary)), indent=2, sort_keys=False) + "\n")
-    tmp.replace(path)
-    return path
+    text = json.dumps(to_json_ready(dict(summary)), indent=2, sort_keys=False) + "\n"
+    return write_text_atomic(out / "summary.json", text)
 
 
 def read_summary(out: Path) -> dict[str, Any]:

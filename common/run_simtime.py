@@ -35,7 +35,7 @@ def summarize_lockstep(scenario: Scenario, result: LockstepResult) -> dict[str, 
         scenario,
         "simtime",
         logs,
-        stable=result.stable,
+        stable=result.stable and not result.interrupted,
         instability="; ".join(reasons),
         link=link,
         loop=loop,
@@ -44,6 +44,7 @@ def summarize_lockstep(scenario: Scenario, result: LockstepResult) -> dict[str, 
             "frames_without_features": result.frames_without_features,
             "speed_x_realtime": result.speed_x_realtime,
             "warnings": result.warnings,
+            "aborted": result.interrupted or None,
         },
     )
 
@@ -51,7 +52,11 @@ def summarize_lockstep(scenario: Scenario, result: LockstepResult) -> dict[str, 
 def run_simtime(
     scenario: Scenario, out: Path, show_progress: bool = True, plots: bool = True
 ) -> dict[str, Any]:
-    """Run in simulated time and write config, telemetry, summary and plots into ``out``."""
+    """Run in simulated time and write config, telemetry, summary and plots into ``out``.
+
+    Interrupted (Ctrl-C, SIGTERM), the partial summary and plots are written all the same
+    and :class:`~common.launcher.RunAborted` is raised.
+    """
     prepare_run_dir(out, scenario)
     bar = ProgressBar(f"{scenario.name} (sim time)") if show_progress else None
 
@@ -71,4 +76,8 @@ def run_simtime(
         from common.plots import plot_run
 
         plot_run(out)
+    if result.interrupted:
+        from common.launcher import RunAborted
+
+        raise RunAborted(f"{result.interrupted} at t={result.sim_time_s:.2f} s", summary)
     return summary

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.config import Scenario
+from common.lifetime import interrupt_reason
 from common.link_spec import link_specs
 from common.node import EndpointNode, TelemetrySink
 from common.stability import Verdict
@@ -46,6 +47,7 @@ class LockstepResult:
     frames_without_features: dict[str, int]
     telemetry_paths: dict[str, Path] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    interrupted: str = ""  # why the run stopped before its duration (Ctrl-C, SIGTERM), or ''
 
     @property
     def stable(self) -> bool:
@@ -99,28 +101,32 @@ def run_lockstep(
     human = _human_feed(scenario, slave)
     started = time.perf_counter()
     progress_every = max(1, round(1.0 / dt))
+    interrupted = ""
     try:
         clock = time.perf_counter
-        for k in range(n_steps):
-            t0 = clock()
-            now = k * dt
-            sim_clock.now_s = now
-            if human is not None:
-                human(now)
-            slave_due, master_due = k % every_s == 0, k % every_m == 0
-            if slave_due:
-                _deliver(lines["m2s"], slave, now)
-            if master_due:
-                _deliver(lines["s2m"], master, now)
-                _send(policies["m2s"], lines["m2s"], master.tick(), now)
-            if slave_due:
-                _send(policies["s2m"], lines["s2m"], slave.tick(), now)
-            if tick_times is not None:
-                tick_times.append(clock() - t0)
-            if progress is not None and k % progress_every == 0:
-                progress(now, scenario.run.duration_s)
-            if stop_on_instability and not (master.verdict.stable and slave.verdict.stable):
-                break
+        try:
+            for k in range(n_steps):
+                t0 = clock()
+                now = k * dt
+                sim_clock.now_s = now
+                if human is not None:
+                    human(now)
+                slave_due, master_due = k % every_s == 0, k % every_m == 0
+                if slave_due:
+                    _deliver(lines["m2s"], slave, now)
+                if master_due:
+                    _deliver(lines["s2m"], master, now)
+                    _send(policies["m2s"], lines["m2s"], master.tick(), now)
+                if slave_due:
+                    _send(policies["s2m"], lines["s2m"], slave.tick(), now)
+                if tick_times is not None:
+                    tick_times.append(clock() - t0)
+                if progress is not None and k % progress_every == 0:
+                    progress(now, scenario.run.duration_s)
+                if stop_on_instability and not (master.verdict.stable and slave.verdict.stable):
+                    break
+        except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: a partial, readable run
+            interrupted = interrupt_reason(exc)
         sim_time = master.t_s
         if pictures_dir is not None:
             from common.run_folder import write_camera_pictures
@@ -143,6 +149,7 @@ def run_lockstep(
         frames_without_features={r: n.counters.frames_without_features for r, n in nodes.items()},
         telemetry_paths=paths,
         warnings=sorted(set(master.warnings) | set(slave.warnings)),
+        interrupted=interrupted,
     )
 
 

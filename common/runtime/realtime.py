@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import ctypes
 import json
-import math
 import signal
 import sys
 import threading
@@ -40,10 +39,9 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import numpy as np
-
 from common.commands import RateLimitedLog, decode_command
 from common.config import Scenario
+from common.disk import write_text_atomic
 from common.messages import new_incarnation
 from common.net import (
     LivelinessWatch,
@@ -57,6 +55,7 @@ from common.net import (
     state_key,
 )
 from common.node import EndpointNode
+from common.reservoir import Reservoir
 from common.runtime.rate import RateLoop
 from common.telemetry import TelemetryWriter
 
@@ -117,11 +116,8 @@ class StopFlag(threading.Event):
         self.set()
 
 
-def _delay_stats_ms(delays_s: list[float]) -> dict[str, float]:
-    if not delays_s:
-        return {"median": math.nan, "p99": math.nan, "count": 0}
-    a = np.asarray(delays_s) * 1e3
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "count": int(a.size)}
+def _delay_stats_ms(delays_s: Reservoir) -> dict[str, float]:
+    return delays_s.stats(scale=1e3)
 
 
 def run_node_process(
@@ -277,7 +273,7 @@ def _loop(
 ) -> tuple[int, str]:
     duration = scenario.run.duration_s
     rate = RateLoop(node.dt_s)
-    delays: list[float] = []
+    delays = Reservoir()  # bounded whatever the duration (issue 14)
     report["delays_s"] = delays
     status_period = 1.0 / opts.status_hz
     next_status = time.monotonic()
@@ -301,7 +297,7 @@ def _loop(
         for payload, received_wall in io.mailbox.drain():
             msg = node.deliver(payload, received_wall)
             if msg is not None:
-                delays.append(received_wall - msg.t)
+                delays.add(received_wall - msg.t)
         io.publisher.put(node.tick())
         if not node.verdict.stable:
             return EXIT_UNSTABLE, f"unstable: {node.verdict.reason} at t={node.verdict.t_s:.2f} s"
@@ -312,12 +308,12 @@ def _loop(
         rate.wait()
 
 
-def _status(node: EndpointNode, delays: list[float]) -> dict[str, Any]:
+def _status(node: EndpointNode, delays: Reservoir) -> dict[str, Any]:
     return {
         "role": node.role,
         "t": node.t_s,
         "p_co": node.status_p_co.tolist(),
-        "peer_delay_ms": delays[-1] * 1e3 if delays else None,
+        "peer_delay_ms": delays.last * 1e3 if delays else None,
         "received": node.endpoint.counters.received,
         "mode": node.supervisor.mode,
         "rejected": node.decoder.rejected_total,
@@ -348,8 +344,8 @@ def _write_json(path: Path, report: dict[str, Any]) -> None:
     if io is not None:
         out["engage_requests"] = io.engage_requests
         out["bad_commands"] = io.bad_commands
-    delays = out.pop("delays_s", [])
-    out["peer_delay_ms"] = _delay_stats_ms(delays)
+    delays = out.pop("delays_s", None)
+    out["peer_delay_ms"] = _delay_stats_ms(delays if delays is not None else Reservoir(1))
     rate = out.pop("rate", None)
     if rate is not None:
         st = rate.stats
@@ -362,6 +358,4 @@ def _write_json(path: Path, report: dict[str, Any]) -> None:
             "lateness_p99_ms": st.lateness_p99_s * 1e3,
         }
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(to_json_ready(out), indent=2) + "\n")
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps(to_json_ready(out), indent=2) + "\n")

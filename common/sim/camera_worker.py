@@ -77,6 +77,7 @@ from numpy.typing import NDArray
 
 from common.camera import FeatureFrame, PinholeCamera
 from common.geometry import Array, make_pose, rotz
+from common.lifetime import die_with_parent
 from common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
 from common.sim.rendered_camera import (
     MIN_FEATURE_POINTS,
@@ -174,6 +175,7 @@ def _serve(
     g_co_initial: Array,
 ) -> None:
     """Worker main: build the scene, then answer requests until stopped or orphaned."""
+    die_with_parent(parent_pid)  # even while rendering, and when the node is killed with -9
     _yield_to_control_loops()
     try:
         world = QuadrotorWorld(QuadrotorSpec(), corner_points(layout), g_co_initial)

@@ -95,6 +95,10 @@ class ProcessTable:
     def is_running(pid: int) -> bool:
         return is_running(pid)
 
+    @staticmethod
+    def descendants(pid: int) -> list[int]:
+        return descendant_pids(pid)
+
 
 @pytest.fixture
 def proc_table() -> ProcessTable:

@@ -43,6 +43,12 @@ PURE_MODULES: tuple[str, ...] = (
     "common.endpoint",
     "netem.policy",
     "netem.delay_line",
+    "common.seq_window",
+    "common.reservoir",
+    "common.config_input",
+    "common.lifetime",
+    "common.disk",
+    "common.run_claim",
 )
 REQUIRED_MODULES: frozenset[str] = frozenset({"common.geometry", "common.camera"})
 FORBIDDEN_PACKAGES: tuple[str, ...] = ("pybullet", "zenoh", "cv2", "matplotlib")
