@@ -37,6 +37,17 @@ from common.stability import StabilityMonitor, Verdict
 class EndpointCounters:
     sent: int = 0
     received: int = 0
+    stale_backlog: int = 0  # valid states older than the link's expected delay, dropped
+
+
+STALE_MARGIN_S = 0.25  # beyond the link's delay and jitter, a state this much older is stale
+
+
+def max_state_age_s(delay_s: float, jitter_s: float) -> float:
+    """Oldest a peer state may be on arrival and still count (s): the expected one-way delay,
+    four jitter standard deviations and :data:`STALE_MARGIN_S`. Older states are a backlog
+    released after a stall; aligning on them would act on where the peer was seconds ago."""
+    return delay_s + 4.0 * jitter_s + STALE_MARGIN_S
 
 
 class CouplingEndpoint:
@@ -70,6 +81,8 @@ class CouplingEndpoint:
         self.controller = BilateralController(scenario.control, role, mass_kg, inertia, round_trip)
         self.warnings = damping_warnings(scenario.control, mass_kg, round_trip)
         self.decoder = StateDecoder(sid=sid, role=self.peer_role)
+        incoming_delay = link.m2s_delay_s if role == "slave" else link.s2m_delay_s
+        self.max_age_s = max_state_age_s(incoming_delay, link.jitter_s)
         self.stability = StabilityMonitor(scenario.stability)
         timeout = safety.peer_timeout_s or default_peer_timeout_s(
             rate_hz, max(link.m2s_delay_s, link.s2m_delay_s)
@@ -84,7 +97,7 @@ class CouplingEndpoint:
             safety.max_angular_speed_radps,
         )
         self._hold_damping = np.array(safety.hold_damping)
-        self._hold_stiffness = np.array(safety.hold_stiffness) if role == "slave" else None
+        self._hold_stiffness = np.array(safety.hold_stiffness)
         self.counters = EndpointCounters()
         self.peer: StateMessage | None = None
         self.peer_received_wall_s = math.nan
@@ -106,6 +119,9 @@ class CouplingEndpoint:
         msg = self.decoder.decode(payload, recv_wall_s)
         if msg is None:
             return None
+        if recv_wall_s - msg.t > self.max_age_s:
+            self.counters.stale_backlog += 1
+            return None
         self.counters.received += 1
         self.peer = msg
         self.peer_received_wall_s = recv_wall_s
@@ -124,8 +140,10 @@ class CouplingEndpoint:
     def control(self, own: RobotState, dt_s: float) -> Wrench:
         """Coupling blended with the hold controller by the supervisor's α, then limited.
 
-        In ``hold`` the slave holds the pose it had on entering hold with a spring-damper and
-        the master is only damped; ``align`` ramps between them. Channel coordinates (N, N m).
+        In ``hold`` the slave holds the pose it had on entering hold with a spring-damper; so
+        does the master after a link loss (only damped, it drifted under the operator's force
+        and re-engaged metres from the slave), while before the first engagement it is only
+        damped. ``align`` ramps between them. Channel coordinates (N, N m).
         """
         previous = self.supervisor.mode
         alpha = self.supervisor.update(
@@ -135,7 +153,7 @@ class CouplingEndpoint:
             self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
         coupling = self.controller.wrench(own, dt_s)
         hold_f, hold_tau = -self._hold_damping * own.v, -self._hold_damping * own.omega
-        if self._hold_stiffness is not None:
+        if self.role == "slave" or self.supervisor.losses > 0:
             p_hold, zeta_hold = self._hold_pose
             hold_f = hold_f + self._hold_stiffness * (own.p_co - p_hold)
             hold_tau = hold_tau + self._hold_stiffness * (own.zeta_co - zeta_hold)

@@ -1,13 +1,14 @@
 """Bounded acceptance window for one sender incarnation's sequence numbers.
 
-A message is judged against the last accepted one (``seq``, the sender's time ``t`` in s and
-the receiver's clock ``now`` in s when it was accepted):
+A message (``seq``, the sender's time ``t`` in s, arriving at receiver time ``now`` in s) is
+judged against the last accepted one:
 
 - ``seq <= last`` is stale (a duplicate or reordered message) and dropped;
-- a forward step must be plausible: the sender's clock may not have advanced more than
-  ``max_clock_lead_s`` beyond the receiver's since the last accepted message, and ``seq`` may
-  not have advanced more than ``max_rate_hz`` times the sender's elapsed time plus
-  ``slack``. Anything beyond is a *jump* and is dropped, never adopted.
+- a forward step must be plausible: ``seq`` may not have advanced more than ``max_rate_hz``
+  times the sender's elapsed time ``t - t_last`` plus ``slack`` (``t`` itself is bounded by
+  the decoder's future-timestamp check). Anything beyond is a *jump* and is dropped, never
+  adopted. The sender's clock may run ahead of the receiver's between two accepted messages:
+  after a stall the link releases seconds-old states at once, then current ones.
 
 So one forged message (say ``seq = 2**63 - 1``) cannot move the window. A forged message
 that does fit the window would make the genuine stream look stale; when only stale messages
@@ -29,7 +30,6 @@ class SeqWindowSpec:
 
     max_rate_hz: float = 10_000.0  # fastest plausible send rate (control loops run <= 2 kHz)
     slack: int = 64  # extra seq steps always allowed (start-up bursts, rounding)
-    max_clock_lead_s: float = 2.0  # how much faster the sender's clock may seem (delay change)
     resync_after_s: float = 1.0  # a stale-only streak this long re-anchors the window
     resync_min: int = 10  # ... if it holds at least this many messages
 
@@ -46,7 +46,6 @@ class SeqWindow:
         """Forget the anchor (a new incarnation starts afresh)."""
         self.last_seq: int | None = None
         self._last_t = 0.0
-        self._last_now = 0.0
         self._streak: tuple[int, float, float, int] | None = None  # seq, t, since_now, count
 
     def judge(self, seq: int, t: float, now: float) -> str | None:
@@ -58,17 +57,14 @@ class SeqWindow:
             return None
         if seq <= self.last_seq:
             return None if self._resync_due(seq, t, now) else "stale"
-        dt_sender = t - self._last_t
-        if dt_sender > (now - self._last_now) + self.spec.max_clock_lead_s:
-            return "jump"
-        allowed = self.spec.max_rate_hz * max(dt_sender, 0.0) + self.spec.slack
+        allowed = self.spec.max_rate_hz * max(t - self._last_t, 0.0) + self.spec.slack
         return "jump" if seq - self.last_seq > allowed else None
 
     def accept(self, seq: int, t: float, now: float) -> None:
-        """Move the anchor to an accepted message."""
+        """Move the anchor to an accepted message (``now`` kept for symmetry with judge)."""
         if self.last_seq is not None and seq <= self.last_seq:
             self.resyncs += 1
-        self.last_seq, self._last_t, self._last_now = seq, t, now
+        self.last_seq, self._last_t = seq, t
         self._streak = None
 
     def _resync_due(self, seq: int, t: float, now: float) -> bool:

@@ -56,3 +56,41 @@ def test_decoder_is_for_the_peer_role() -> None:
     own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
     assert master.deliver(master.message(0.0, own, Wrench(ZERO, ZERO)), 0.0) is None
     assert master.decoder.rejections == {"wrong_role": 1}
+
+
+def test_a_backlog_older_than_the_link_delay_is_dropped_and_counted() -> None:
+    """After a stall the link releases states seconds old; they must not count as fresh."""
+    master, slave, clock = pair()  # paper-contact: no link delay, no jitter
+    own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
+    assert slave.max_age_s == 0.25
+    payloads = []
+    for k in range(10):
+        clock[0] = k * 0.002
+        payloads.append(master.message(clock[0], own, Wrench(ZERO, ZERO)))
+    clock[0] = 3.0  # delivered 3 s later
+    for payload in payloads:
+        assert slave.deliver(payload, clock[0]) is None
+    assert slave.counters.stale_backlog == 10 and slave.counters.received == 0
+    assert slave.peer is None  # nothing to align on
+    fresh = master.message(clock[0], own, Wrench(ZERO, ZERO))
+    assert slave.deliver(fresh, clock[0] + 0.01) is not None
+
+
+def test_after_a_loss_the_master_holds_its_pose_instead_of_drifting() -> None:
+    master, slave, clock = pair()
+    dt = 1.0 / 500.0
+    own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
+    for k in range(int(1.5 / dt)):  # engage on fresh slave states
+        clock[0] = k * dt
+        master.deliver(slave.message(clock[0], own, Wrench(ZERO, ZERO)), clock[0])
+        master.control(own, dt)
+    assert master.supervisor.mode == "engaged"
+    clock[0] += 2.0  # no state for 2 s: hold, faded out
+    for _ in range(int(1.0 / dt)):
+        clock[0] += dt
+        master.control(own, dt)
+    assert master.supervisor.mode == "hold" and master.supervisor.alpha == 0.0
+    pushed = RobotState(np.array([0.0, 0.0, 3.5]), ZERO, ZERO, ZERO)  # 0.5 m from the hold pose
+    force = master.control(pushed, dt).force
+    stiffness = load_scenario("paper-contact").safety.hold_stiffness[2]
+    assert force[2] == stiffness * 0.5  # a spring back to where it held, not damping only

@@ -68,11 +68,18 @@ def test_far_future_timestamp_is_rejected_and_counted() -> None:
     assert dec.last_seq is None  # nothing adopted
 
 
-def test_sender_clock_racing_ahead_is_a_jump() -> None:
-    w = SeqWindow(SeqWindowSpec(max_clock_lead_s=2.0))
+def test_a_seq_beyond_the_senders_elapsed_time_is_a_jump() -> None:
+    w = SeqWindow(SeqWindowSpec(max_rate_hz=1000.0, slack=64))
     w.accept(10, 100.0, 100.5)
-    assert w.judge(11, 100.0 + 3.0, 100.6) == "jump"  # 3 s of sender time in 0.1 s
-    assert w.judge(11, 100.0 + 1.0, 100.6) is None  # delay shrank by 0.9 s: plausible
+    assert w.judge(10 + 1000 + 65, 101.0, 101.5) == "jump"  # 1 s at <= 1 kHz, plus slack
+    assert w.judge(10 + 1000 + 64, 101.0, 101.5) is None
+
+
+def test_a_backlog_then_current_states_is_no_jump() -> None:
+    """A stall: states 3 s old arrive at once, then current ones a few ms later."""
+    w = SeqWindow()
+    w.accept(9, 0.018, 3.0)
+    assert w.judge(1500, 3.0, 3.01) is None
 
 
 def test_a_long_outage_is_no_jump() -> None:
