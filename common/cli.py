@@ -206,6 +206,11 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the arm slave's tick and EKF cost; teleop run arm-contact loop timing at 1 kHz",
     )
+    bench.add_argument(
+        "--memory",
+        action="store_true",
+        help="RSS slope per process of a real-time teleop run of --seconds (use 300; Linux)",
+    )
     bench.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
     return parser
 
@@ -447,6 +452,11 @@ def _one_line(exc: BaseException) -> str:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from common.bench import run_benchmarks
 
+    if args.memory:  # minutes of real time: only on request, never part of "all"
+        from common.bench_memory import bench_memory
+
+        print(json.dumps({"memory": bench_memory(args.seconds)}, indent=2))
+        return EXIT_OK
     report = run_benchmarks(
         sim=args.sim,
         transport=args.transport,

@@ -33,6 +33,9 @@ STALL_AT_S = 6.0  # both nodes engaged for a while before the stall (sim time of
 # master at up to ~0.3 m/s, so 0.6 m/s and 5 N still catch the old jump with wide margins.
 MAX_REENGAGE_FORCE_N = 5.0
 MAX_REENGAGE_SPEED_MPS = 0.6
+# The operator pushes (8 N sine) against the master's hold spring (20 N/m): <= 0.4 m. Only
+# damped (before the fix), it drifted 1.6 m in a 3 s stall.
+MAX_MASTER_DRIFT_M = 0.45
 
 
 def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -51,30 +54,46 @@ def last_row_t(path: Path) -> float:
     return float(t[-1]) if t is not None and t.size else -math.inf
 
 
-def mode_runs(modes: Any) -> list[str]:
-    """The sequence of modes with repeats collapsed."""
-    out: list[str] = []
-    for m in modes:
-        if not out or out[-1] != m:
-            out.append(str(m))
+def runs_of(modes: Any) -> list[tuple[str, int, int]]:
+    """(mode, first row, last row) of each run of equal modes."""
+    out: list[tuple[str, int, int]] = []
+    for i, m in enumerate(modes):
+        if out and out[-1][0] == m:
+            out[-1] = (str(m), out[-1][1], i)
+        else:
+            out.append((str(m), i, i))
     return out
 
 
 def reengagement(run_dir: Path, role: str) -> dict[str, Any]:
+    """Figures of the stall's hold (the longest one) and of the re-engagement after it:
+    modes from 2 s before to 3 s after, peak control force and speed from the hold on, the
+    pose's drift in hold, and the same peaks over the 3 s before the stall (wall seconds)."""
     log = read_telemetry(run_dir / "telemetry" / f"{role}.msgpack")
-    modes = np.asarray(log.columns["mode"])
-    hold = np.flatnonzero(modes == "hold")
-    assert hold.size, f"{role} never held"
-    after = slice(hold[0], None)
-    f = np.linalg.norm(np.asarray(log.columns["f_ctrl"], dtype=float)[after], axis=1)
-    v = np.linalg.norm(np.asarray(log.columns["v"], dtype=float)[after], axis=1)
+    # wall time: the supervisor's clock (a loaded machine runs the loops slower than real time)
+    modes, t = np.asarray(log.columns["mode"]), np.asarray(log.columns["wall"], dtype=float)
+    runs = runs_of(modes)
+    k = max(
+        (i for i, r in enumerate(runs) if r[0] == "hold"), key=lambda i: runs[i][2] - runs[i][1]
+    )
+    start, end = runs[k][1], runs[k][2]
+    engaged_at = next((r[1] for r in runs[k + 1 :] if r[0] == "engaged"), len(modes) - 1)
+    window = (t >= t[start] - 2.0) & (t <= t[engaged_at] + 3.0)
+    after = slice(start, int(np.searchsorted(t, t[engaged_at] + 3.0)))
+    before = (t >= t[start] - 3.0) & (t < t[start])
+    f = np.linalg.norm(np.asarray(log.columns["f_ctrl"], dtype=float), axis=1)
+    v = np.linalg.norm(np.asarray(log.columns["v"], dtype=float), axis=1)
     p = np.asarray(log.columns["p_co"], dtype=float)
-    held = p[hold[0] : hold[-1] + 1]
     return {
-        "modes": mode_runs(modes[hold[0] - 1 :]),
-        "peak_force_n": float(f.max()),
-        "peak_speed_mps": float(v.max()),
-        "drift_in_hold_m": float(np.linalg.norm(held - held[0], axis=1).max()),
+        "modes": [r[0] for r in runs_of(modes[window])],
+        "hold_s": round(float(t[end] - t[start]), 2),
+        "peak_force_n": round(float(f[after].max()), 2),
+        "peak_speed_mps": round(float(v[after].max()), 3),
+        "before_force_n": round(float(f[before].max()), 2),
+        "before_speed_mps": round(float(v[before].max()), 3),
+        "drift_in_hold_m": round(
+            float(np.linalg.norm(p[start : end + 1] - p[start], axis=1).max()), 3
+        ),
     }
 
 
@@ -109,6 +128,6 @@ def test_stalled_link_reengages_on_current_data(teleop_cli: TeleopCli) -> None:
         assert report[role]["modes"] == ["engaged", "hold", "align", "engaged"], report[role]
     assert report["slave"]["peak_force_n"] <= MAX_REENGAGE_FORCE_N, report
     assert report["slave"]["peak_speed_mps"] <= MAX_REENGAGE_SPEED_MPS, report
-    assert report["master"]["drift_in_hold_m"] < 0.5, report
+    assert report["master"]["drift_in_hold_m"] < MAX_MASTER_DRIFT_M, report
     dropped = sum(node_reports[r]["counters"]["stale_backlog"] for r in NODES)
     assert dropped > 0, node_reports  # the backlog was there, and was counted
