@@ -72,8 +72,10 @@ def test_sigterm_or_sighup_stops_the_run_like_ctrl_c(
     proc = start_and_engage(teleop_cli)
     run_pids = proc_table.descendants(proc.pid)
     assert len(run_pids) >= 3, run_pids  # master, slave, link (+ camera workers)
+    signalled = time.monotonic()
     os.kill(proc.pid, sig)
     rc = proc.wait(40.0)
+    print(f"\n[lifetime] {sig.name}: launcher exited {time.monotonic() - signalled:.2f} s later")
     assert rc == EXIT_ABORTED, (rc, proc.stderr()[-2000:])
     assert "Traceback" not in proc.stderr()
     summary = summary_of(teleop_cli.cwd / "run")
@@ -100,6 +102,10 @@ def test_kill_9_of_the_launcher_leaves_no_process_of_the_run(
     while any(proc_table.is_running(p) for p in run_pids) and time.monotonic() < deadline:
         time.sleep(0.05)
     alive = {p: proc_table_cmd(p) for p in run_pids if proc_table.is_running(p)}
+    gone_s = time.monotonic() - killed
+    print(
+        f"\n[lifetime] kill -9: {len(run_pids)} processes of the run, all gone {gone_s:.2f} s later"
+    )
     assert not alive, f"alive {ALL_GONE_S} s after kill -9 of the launcher: {alive}"
 
 

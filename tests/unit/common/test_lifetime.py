@@ -1,0 +1,81 @@
+"""common.lifetime: SIGTERM/SIGHUP as an interrupt; a child dies with its parent (issue 14)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from common.lifetime import StopSignals, Terminated, interrupt_reason
+
+REPO = Path(__file__).resolve().parents[3]
+
+# an intermediate parent that starts a child calling die_with_parent, prints its pid, waits;
+# the child shares its stdout and says "ready" once armed
+_PARENT = """
+import subprocess, sys, time
+child = subprocess.Popen([sys.executable, "-c", sys.argv[1]], start_new_session=True)
+print(child.pid, flush=True)
+time.sleep(600)
+"""
+_CHILD = """
+import os, time
+from common.lifetime import die_with_parent
+die_with_parent(os.getppid(), poll_s=0.1)
+print("ready", flush=True)
+time.sleep(600)
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_stop_signals_raise_terminated_then_are_ignored_until_restored(
+    sig: signal.Signals,
+) -> None:
+    previous = signal.getsignal(sig)
+    stop = StopSignals()
+    with pytest.raises(Terminated) as info, stop:
+        os.kill(os.getpid(), sig)
+        time.sleep(5)  # the handler raises before this ends
+    assert interrupt_reason(info.value) == f"stopped by {sig.name}"
+    assert signal.getsignal(sig) == signal.SIG_IGN  # cleanup cannot be cut short
+    stop.restore()
+    assert signal.getsignal(sig) == previous
+
+
+def test_ctrl_c_reason() -> None:
+    assert interrupt_reason(KeyboardInterrupt()) == "interrupted by the user (Ctrl-C)"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_child_dies_when_its_parent_is_killed_with_9() -> None:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    parent = subprocess.Popen(
+        [sys.executable, "-c", _PARENT, _CHILD], stdout=subprocess.PIPE, env=env
+    )
+    try:
+        assert parent.stdout is not None
+        child = int(parent.stdout.readline())
+        assert parent.stdout.readline().strip() == b"ready"  # the child armed its watch
+        parent.kill()
+        parent.wait()
+        deadline = time.monotonic() + 5.0
+        while _alive(child) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(child), "the child outlived its parent's kill -9 by 5 s"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
