@@ -4,11 +4,12 @@ Starts ``teleop run paper-experiment --duration SECONDS`` (real time, distribute
 folder, samples ``VmRSS`` of the launcher's children (master, slave, link) from ``/proc``
 every :data:`SAMPLE_S`, and fits a least-squares line to each process's samples after
 :data:`WARMUP_FRAC` of the run (imports, first allocations, reservoirs filling). Linux only.
-Units: MB, KB/s.
+Units: MB, KB per wall second (``node_s``/``wall_s`` says how fast the run's loops went).
 """
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import tempfile
@@ -64,8 +65,16 @@ def bench_memory(seconds: float = 300.0) -> dict[str, Any]:
                 if role in samples and rss is not None:
                     samples[role].append((now, rss))
             time.sleep(SAMPLE_S)  # the sampling period
+        wall_s = time.monotonic() - started
         stderr = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
-    report: dict[str, Any] = {"seconds": seconds, "exit_code": proc.returncode}
+        summary = Path(tmp) / "run" / "summary.json"
+        node_s = json.loads(summary.read_text()).get("duration_s") if summary.exists() else None
+    report: dict[str, Any] = {
+        "seconds": seconds,
+        "exit_code": proc.returncode,
+        "wall_s": round(wall_s, 1),
+        "node_s": node_s,  # < wall_s on a loaded machine: the loops ran slower than real time
+    }
     if proc.returncode != 0:
         report["stderr"] = stderr[-500:]
     for role, rows in samples.items():

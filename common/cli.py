@@ -1,7 +1,9 @@
 """The ``teleop`` command line. Parsing only: each command calls one function elsewhere.
 
-Errors a user can cause (bad config, unknown scenario, bad endpoint, port in use) print one
-line on stderr and exit with status 2; a run that finished but was unstable exits 1.
+Errors a user can cause (bad config, unknown scenario, bad endpoint, port in use, an unusable
+run folder) print one line on stderr and exit with status 2; a run that finished but was
+unstable exits 1, an aborted one (a process died, Ctrl-C, SIGTERM, SIGHUP) 4, one whose disk
+filled up 6.
 """
 
 from __future__ import annotations
@@ -14,11 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from common.config import ConfigError, list_scenarios, load_scenario
+from common.disk import EXIT_DISK_FULL
 from common.launcher import RunAborted
 from common.net import NetConfigError, NetError
 
 EXIT_OK, EXIT_UNSTABLE, EXIT_USAGE, EXIT_NO_NODE, EXIT_ABORTED = 0, 1, 2, 3, 4
-EXIT_DISK_FULL = 6  # common.disk.EXIT_DISK_FULL
 DEFAULT_SCENARIO = "paper-experiment"
 
 

@@ -441,7 +441,10 @@ class SafetyConfig(Section):
         default=True, metadata={"doc": "re-engage when fresh state returns (else on request)"}
     )
     hold_stiffness: Vec3 = _num(
-        0.0, 1e6, "slave: spring holding its pose while in hold (N/m, N m/rad)", (20.0,) * 3
+        0.0,
+        1e6,
+        "spring holding the pose in hold: slave always, master after a link loss (N/m, N m/rad)",
+        (20.0,) * 3,
     )
     hold_damping: Vec3 = _num(0.0, 1e6, "damping while in hold, both sides (SI)", (10.0,) * 3)
     max_force_n: float = _num(0.0, 1e6, "limit on the commanded force norm (N)", 1000.0)
