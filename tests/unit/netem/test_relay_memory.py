@@ -68,6 +68,7 @@ def test_relay_memory_is_flat_over_a_long_run(relay: LinkRelay) -> None:
     grown = sum(s.size_diff for s in tracemalloc.take_snapshot().compare_to(base, "filename"))
     tracemalloc.stop()
     stats = relay.stats()
+    print(f"\n[relay memory] +{grown / 1e3:.1f} KB over 2 x 60,000 relayed messages")
     assert stats["m2s"]["counters"]["delivered"] >= 65_000
     # a list of 2 x 60,000 floats (the old _errors_s) is >= 3.8 MB; allow noise of 300 KB
     assert grown < 300_000, f"relay memory grew by {grown} bytes"
