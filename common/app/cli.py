@@ -67,6 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="teleop", description="Bilateral teleoperation with visual motion observers over Zenoh"
     )
+    parser.add_argument("--version", action="version", version=f"teleop {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a scenario (default: real time, distributed over Zenoh)")
@@ -78,6 +79,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--out", type=Path, default=None, help="run folder (default runs/<name>-<time>)"
+    )
+    run.add_argument(
+        "--force",
+        action="store_true",
+        help="reuse a non-empty --out folder: its contents are deleted first",
     )
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -199,6 +205,11 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the arm slave's tick and EKF cost; teleop run arm-contact loop timing at 1 kHz",
     )
+    bench.add_argument(
+        "--memory",
+        action="store_true",
+        help="RSS slope per process of a real-time teleop run of --seconds (use 300; Linux)",
+    )
     bench.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
     bench.add_argument(
         "--scheduler",
@@ -211,20 +222,30 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario, args.overrides, args.duration)
+    from zenoh_teleop.common.record.run_claim import claim_run_dir
     from zenoh_teleop.common.record.run_folder import default_run_dir
+    from zenoh_teleop.common.system.lifetime import StopSignals
 
+    scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else default_run_dir(scenario.name)
-    if args.sim_time:
-        from zenoh_teleop.common.app.run_simtime import run_simtime
+    with claim_run_dir(out, force=args.force):
+        if args.sim_time:
+            from zenoh_teleop.common.app.run_simtime import run_simtime
 
-        summary = run_simtime(scenario, out, show_progress=not args.quiet, plots=not args.no_plots)
-    else:
-        from zenoh_teleop.common.app.launcher import run_distributed
+            stop_signals = StopSignals()
+            try:
+                with stop_signals:
+                    summary = run_simtime(
+                        scenario, out, show_progress=not args.quiet, plots=not args.no_plots
+                    )
+            finally:
+                stop_signals.restore()
+        else:
+            from zenoh_teleop.common.app.launcher import run_distributed
 
-        summary = run_distributed(
-            scenario, out, show_progress=not args.quiet, plots=not args.no_plots
-        )
+            summary = run_distributed(
+                scenario, out, show_progress=not args.quiet, plots=not args.no_plots
+            )
     for warning in summary.get("warnings") or []:
         print(f"teleop: warning: {warning}", file=sys.stderr)
     print(f"run folder: {out}")
@@ -234,14 +255,24 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
+def _child_stop_flag() -> Any:
+    """SIGINT/SIGTERM stop this process cleanly; so does its launcher's death (if any)."""
+    from zenoh_teleop.common.runtime.realtime import StopFlag
+    from zenoh_teleop.common.system.lifetime import die_with_parent, parent_pid_from_env
+
+    stop = StopFlag()
+    stop.install()
+    die_with_parent(parent_pid_from_env())
+    return stop
+
+
 def _cmd_node(args: argparse.Namespace) -> int:
     from zenoh_teleop.common.app.roles import build_role
-    from zenoh_teleop.common.runtime.realtime import NodeProcessOptions, StopFlag, run_node_process
+    from zenoh_teleop.common.runtime.realtime import NodeProcessOptions, run_node_process
 
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.sid}"
-    stop = StopFlag()
-    stop.install()
+    stop = _child_stop_flag()
     opts = NodeProcessOptions(
         role=args.command,
         sid=args.sid,
@@ -259,13 +290,11 @@ def _cmd_node(args: argparse.Namespace) -> int:
 
 
 def _cmd_link(args: argparse.Namespace) -> int:
-    from zenoh_teleop.common.runtime.realtime import StopFlag
     from zenoh_teleop.netem.link_spec import link_specs
 
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.sid}"
-    stop = StopFlag()
-    stop.install()
+    stop = _child_stop_flag()
     specs = link_specs(scenario)
     if args.tcp:
         from zenoh_teleop.netem.tcp_proxy import parse_route, run_tcp_proxy
@@ -304,13 +333,11 @@ def _cmd_link(args: argparse.Namespace) -> int:
 
 def _cmd_human(args: argparse.Namespace) -> int:
     from zenoh_teleop.common.runtime.human_process import run_human_process
-    from zenoh_teleop.common.runtime.realtime import StopFlag
     from zenoh_teleop.common.transport.net import open_session
 
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{args.sid}"
-    stop = StopFlag()
-    stop.install()
+    stop = _child_stop_flag()
     session = open_session(_net(args))
     try:
         return run_human_process(
@@ -384,22 +411,58 @@ def _cmd_router(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
-def _cmd_export(args: argparse.Namespace) -> int:
-    from zenoh_teleop.common.record.telemetry import export_mcap
+def _check_run_dir(command: str, run_dir: Path) -> None:
+    if not run_dir.is_dir():
+        raise ConfigError(f"{command}: {run_dir} is not a run folder (no such folder)")
 
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.record.plots import plot_run
+    from zenoh_teleop.common.record.telemetry import TelemetryError
+
+    _check_run_dir("teleop plot", args.run_dir)
+    try:
+        paths = plot_run(args.run_dir)
+    except (TelemetryError, OSError, KeyError, ValueError) as exc:
+        print(f"teleop plot: cannot plot {args.run_dir}: {_one_line(exc)}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    for path in paths:
+        print(path)
+    return ExitCode.OK
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.record.telemetry import TelemetryError, export_mcap
+
+    _check_run_dir("teleop export", args.run_dir)
     logs = {path.stem: path for path in sorted((args.run_dir / "telemetry").glob("*.msgpack"))}
     if not logs:
         print(f"teleop export: no telemetry/*.msgpack in {args.run_dir}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     out = args.mcap if args.mcap is not None else args.run_dir / "run.mcap"
-    export_mcap(logs, out)
+    try:
+        export_mcap(logs, out)
+    except (TelemetryError, OSError, KeyError, ValueError) as exc:
+        out.unlink(missing_ok=True)
+        print(f"teleop export: cannot export {args.run_dir}: {_one_line(exc)}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
     print(out)
     return ExitCode.OK
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 200 else text[:197] + "..."
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from zenoh_teleop.common.app.bench import run_benchmarks
 
+    if args.memory:  # minutes of real time: only on request, never part of "all"
+        from zenoh_teleop.common.app.bench_memory import bench_memory
+
+        print(json.dumps({"memory": bench_memory(args.seconds)}, indent=2))
+        return ExitCode.OK
     report = run_benchmarks(
         sim=args.sim,
         transport=args.transport,
@@ -413,8 +476,41 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("zenoh-teleop")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _unknown_command(parser: argparse.ArgumentParser, argv: Sequence[str]) -> str | None:
+    """A "did you mean" line when the first word is no command (argparse only lists them)."""
+    import difflib
+
+    words = [a for a in argv if not a.startswith("-")]
+    if not words or not argv or argv[0].startswith("-"):
+        return None
+    choices = sorted(next(a for a in parser._actions if a.dest == "command").choices or {})
+    if words[0] in choices:
+        return None
+    close = difflib.get_close_matches(words[0], choices, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else f"; commands: {', '.join(choices)}"
+    return f"teleop: unknown command {words[0]!r}{hint}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    from zenoh_teleop.common.record.run_claim import RunFolderError
+    from zenoh_teleop.common.system.disk import DiskFull, is_disk_full
+
+    parser = _parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    unknown = _unknown_command(parser, argv)
+    if unknown is not None:
+        print(unknown, file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    args = parser.parse_args(argv)
     try:
         if args.command == "run":
             return _cmd_run(args)
@@ -433,11 +529,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(name)
             return ExitCode.OK
         if args.command == "plot":
-            from zenoh_teleop.common.record.plots import plot_run
-
-            for path in plot_run(args.run_dir):
-                print(path)
-            return ExitCode.OK
+            return _cmd_plot(args)
         if args.command == "bench":
             return _cmd_bench(args)
         if args.command == "export":
@@ -453,16 +545,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (NetError, NetConfigError) as exc:
         print(f"teleop: network error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
+    except RunFolderError as exc:
+        print(f"teleop: run folder: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
     except ConfigError as exc:
         print(f"teleop: config error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
+    except DiskFull as exc:
+        return _disk_full(exc.where, exc)
     except RunAborted as exc:
         print(f"teleop: run aborted: {exc}", file=sys.stderr)
         return ExitCode.ABORTED
+    except OSError as exc:
+        if not is_disk_full(exc):
+            raise
+        return _disk_full(Path(exc.filename or "."), None)
     except KeyboardInterrupt:
         print("teleop: interrupted", file=sys.stderr)
         return ExitCode.INTERRUPTED
     raise AssertionError(args.command)  # argparse guarantees a known command
+
+
+def _disk_full(where: Path, exc: Any) -> int:
+    """One line (and the summary, when it could not be written) for a full disk."""
+    print(f"teleop: disk full: no space left on the device of {where}", file=sys.stderr)
+    summary = getattr(exc, "summary", None)
+    if summary is not None and not exc.summary_written:
+        from zenoh_teleop.common.record.json_file import to_json_ready
+
+        print(json.dumps(to_json_ready(summary)), file=sys.stderr)
+    return ExitCode.DISK_FULL
 
 
 if __name__ == "__main__":

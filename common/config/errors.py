@@ -27,4 +27,5 @@ class ExitCode(IntEnum):
         3  # nothing to talk to (teleop engage found no node listening; a node's peer never came)
     )
     ABORTED = 4  # a distributed run aborted: a process died (the summary names it)
+    DISK_FULL = 6  # the disk filled up: one line names where; the summary is written if it fits
     INTERRUPTED = 130  # stopped by Ctrl-C before the end

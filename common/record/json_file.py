@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from zenoh_teleop.common.system.disk import write_text_atomic
 
 
 def to_json_ready(value: Any) -> Any:
@@ -37,10 +38,4 @@ def write_json(path: Path, data: Mapping[str, Any]) -> Path:
     """Write ``data`` to ``path`` as strict, indented JSON, atomically; returns ``path``."""
     text = json.dumps(to_json_ready(dict(data)), indent=2, allow_nan=False) + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return write_text_atomic(path, text)

@@ -1,13 +1,12 @@
 """The output folder of a run: resolved config, telemetry, summary, plots.
 
 Layout (ARCHITECTURE.md): ``config.toml``, ``telemetry/<role>.msgpack``, ``summary.json``,
-``plots/*.png``. The default folder is ``runs/<scenario>-<UTC timestamp>/``.
+``plots/*.png``. The default folder is ``runs/<scenario>-<UTC timestamp to the ms>/``.
 """
 
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -16,16 +15,12 @@ import tomli_w
 
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.record.json_file import write_json
+from zenoh_teleop.common.record.run_claim import new_run_dir
 
 
 def default_run_dir(scenario_name: str, root: Path = Path("runs")) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    path = root / f"{scenario_name}-{stamp}"
-    n = 1
-    while path.exists():
-        n += 1
-        path = root / f"{scenario_name}-{stamp}-{n}"
-    return path
+    """A new, empty folder of this run's own (see :func:`common.record.run_claim.new_run_dir`)."""
+    return new_run_dir(scenario_name, root)
 
 
 def prepare_run_dir(out: Path, scenario: Scenario) -> Path:

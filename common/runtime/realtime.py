@@ -42,7 +42,7 @@ from typing import Any
 from zenoh_teleop.common.bilateral.messages import Role, new_incarnation, peer_of
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.config.errors import ExitCode
-from zenoh_teleop.common.math.stats import median_p99_dict
+from zenoh_teleop.common.math.reservoir import Reservoir
 from zenoh_teleop.common.node.base import EndpointNode
 from zenoh_teleop.common.record.telemetry import TelemetryWriter
 from zenoh_teleop.common.runtime.rate import RateLoop
@@ -115,8 +115,8 @@ class StopFlag(threading.Event):
         self.set()
 
 
-def _delay_stats_ms(delays_s: list[float]) -> dict[str, float]:
-    return {**median_p99_dict(delays_s, scale=1e3), "count": len(delays_s)}
+def _delay_stats_ms(delays_s: Reservoir) -> dict[str, float]:
+    return delays_s.stats(scale=1e3)
 
 
 def run_node_process(
@@ -275,7 +275,7 @@ def _loop(
 ) -> tuple[int, str]:
     duration = scenario.run.duration_s
     rate = record.rate = RateLoop(node.dt_s)
-    delays = record.delays_s
+    delays = record.delays_s  # bounded whatever the duration
     status_period = 1.0 / opts.status_hz
     next_status = next_liveliness = time.monotonic()
     _follow_peer(node, io.watch)
@@ -295,7 +295,7 @@ def _loop(
         for payload, received_wall in io.mailbox.drain():
             msg = node.deliver(payload, received_wall)
             if msg is not None:
-                delays.append(received_wall - msg.t)
+                delays.add(received_wall - msg.t)
         io.publisher.put(node.tick())
         if not node.verdict.stable:
             return (
@@ -309,12 +309,12 @@ def _loop(
         rate.wait()
 
 
-def _status(node: EndpointNode, delays: list[float]) -> dict[str, Any]:
+def _status(node: EndpointNode, delays: Reservoir) -> dict[str, Any]:
     return {
         "role": node.role,
         "t": node.t_s,
         "p_co": node.status_p_co.tolist(),
-        "peer_delay_ms": delays[-1] * 1e3 if delays else None,
+        "peer_delay_ms": delays.last * 1e3 if delays else None,
         "received": node.endpoint.counters.received,
         "mode": node.supervisor.mode,
         "rejected": node.decoder.rejected_total,
@@ -349,7 +349,7 @@ class LoopRecord:
 
     rate: RateLoop | None = None
     io: _NodeIo | None = None
-    delays_s: list[float] = field(default_factory=list)  # peer delay per accepted message (s)
+    delays_s: Reservoir = field(default_factory=Reservoir)  # peer delay per accepted message (s)
 
     def report(self) -> dict[str, Any]:
         out: dict[str, Any] = {"peer_delay_ms": _delay_stats_ms(self.delays_s)}

@@ -87,6 +87,7 @@ from zenoh_teleop.common.sim.rendered_camera import (
     projection_matrix,
     with_calibration_error,
 )
+from zenoh_teleop.common.system.lifetime import die_with_parent
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 from zenoh_teleop.common.vision.markers import MarkerLayout, corner_points
 
@@ -176,6 +177,7 @@ def _serve(
     g_co_initial: Array,
 ) -> None:
     """Worker main: build the scene, then answer requests until stopped or orphaned."""
+    die_with_parent(parent_pid)  # even while rendering, and when the node is killed with -9
     _yield_to_control_loops()
     try:
         world = QuadrotorWorld(QuadrotorSpec(), corner_points(layout), g_co_initial)
@@ -540,7 +542,8 @@ def _stop(process: Any, conn: Connection) -> None:
 class WorldWithCamera:
     """A node's world whose ``close()`` also stops its camera worker.
 
-    :class:`common.node.teleop_node.TeleopNode` closes only its world, so ``build_node`` hands it
+    :class:`common.node.teleop_node.TeleopNode` closes only its world, so
+    ``build_node`` hands it
     this
     wrapper. The world's methods are bound once (no per-call forwarding cost); anything else
     is looked up on the world.

@@ -47,6 +47,12 @@ PURE_MODULES: tuple[str, ...] = (
     "zenoh_teleop.common.math.checks",
     "zenoh_teleop.common.math.stats",
     "zenoh_teleop.common.config.grid",
+    "zenoh_teleop.common.bilateral.seq_window",
+    "zenoh_teleop.common.math.reservoir",
+    "zenoh_teleop.common.config.input_limits",
+    "zenoh_teleop.common.system.lifetime",
+    "zenoh_teleop.common.system.disk",
+    "zenoh_teleop.common.record.run_claim",
 )
 FORBIDDEN_PACKAGES: tuple[str, ...] = ("pybullet", "zenoh", "cv2", "matplotlib")
 
