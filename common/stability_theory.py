@@ -161,7 +161,7 @@ def _spectral_roots(model: AxisModel, nodes: int | None = None) -> Array:
     n = A0.shape[0]
     if model.T == 0.0:
         return np.asarray(np.linalg.eigvals(A0 + A1))
-    x, D = _chebyshev(nodes or model.nodes())
+    _, D = _chebyshev(nodes or model.nodes())
     # node 0 is θ = 0, node N is θ = -T; d/dθ = (2/T) d/dx with θ = T (x - 1) / 2
     big = np.kron(D * (2.0 / model.T), np.eye(n))
     big[:n, :] = 0.0

@@ -22,9 +22,7 @@ def sim1(T: float, B: float = 0.0, d: float = 0.0) -> AxisModel:
     return AxisModel(m_m=1.0, m_s=1.0, K=30.0, K_v=10.0, d_m=d, d_s=d, K_e=10.0, B_e=B, T=T)
 
 
-@pytest.mark.parametrize(
-    ("T", "growth"), [(0.88, 0.19), (1.28, 0.16), (1.68, 0.10), (2.08, 0.10)]
-)
+@pytest.mark.parametrize(("T", "growth"), [(0.88, 0.19), (1.28, 0.16), (1.68, 0.10), (2.08, 0.10)])
 def test_growth_rates_without_damping_match_the_issue(T: float, growth: float) -> None:
     p = predict(sim1(T))
     assert p.verdict == "unstable"
