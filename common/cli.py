@@ -1,7 +1,8 @@
 """The ``teleop`` command line. Parsing only: each command calls one function elsewhere.
 
 Errors a user can cause (bad config, unknown scenario, bad endpoint, port in use) print one
-line on stderr and exit with status 2; a run that finished but was unstable exits 1.
+line on stderr and exit with status 2; a run that finished but was unstable exits 1, one whose
+verdict is undetermined (too short to tell, see ``common.verdict``) exits 5.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from common.launcher import RunAborted
 from common.net import NetConfigError, NetError
 
 EXIT_OK, EXIT_UNSTABLE, EXIT_USAGE, EXIT_NO_NODE, EXIT_ABORTED = 0, 1, 2, 3, 4
+EXIT_UNDETERMINED = 5
 DEFAULT_SCENARIO = "paper-experiment"
 
 
@@ -221,9 +223,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for warning in summary.get("warnings") or []:
         print(f"teleop: warning: {warning}", file=sys.stderr)
     print(f"run folder: {out}")
-    if not summary["stable"]:
+    return _verdict_status(summary)
+
+
+def _verdict_status(summary: dict[str, Any]) -> int:
+    """Exit status of a finished run from its verdict (one line on stderr unless stable)."""
+    verdict = summary.get("verdict", "stable" if summary["stable"] else "unstable")
+    if verdict == "unstable":
         print(f"UNSTABLE: {summary.get('instability', '')}", file=sys.stderr)
         return EXIT_UNSTABLE
+    if verdict == "undetermined":
+        print(f"UNDETERMINED: {summary.get('verdict_reason', '')}", file=sys.stderr)
+        return EXIT_UNDETERMINED
     return EXIT_OK
 
 

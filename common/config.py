@@ -421,6 +421,12 @@ class StabilityConfig(Section):
     growth_factor: float = _num(1.01, 1e6, "energy growth per window called unstable", 2.0)
     growth_windows: int = _num(1, 1000, "consecutive growing windows called unstable", 3)
     energy_floor_j: float = _num(0.0, 1e6, "energies below this never count as growth (J)", 1e-3)
+    settle_energy_j: float = _num(
+        0.0, 1e6, "settled: last window's peak kinetic energy at most this (J)", 1e-6
+    )
+    settle_gap_m: float = _num(
+        0.0, 1e4, "settled: master-slave gap moves at most this in the last window (m)", 1e-3
+    )
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,8 @@ from common.config import Scenario
 from common.geometry import Array
 from common.models import rest_pose
 from common.telemetry import TelemetryLog
+from common.theory_report import theory_summary, theory_warnings
+from common.verdict import classify_run
 
 SUMMARY_VERSION = 1
 
@@ -254,7 +256,27 @@ def build_summary(
         summary["arm"] = arm_summary(scenario, master, slave)
     if extra:
         summary.update(extra)
+    summary.update(verdict_entries(scenario, logs, stable, instability))
+    summary["warnings"] = [
+        *(summary.get("warnings") or []),
+        *theory_warnings(summary["theory"], summary["verdict"]),
+    ]
     return summary
+
+
+def verdict_entries(
+    scenario: Scenario, logs: Mapping[str, TelemetryLog], stable: bool, instability: str
+) -> dict[str, Any]:
+    """``verdict`` (stable/unstable/undetermined, :mod:`common.verdict`), its reason, the
+    duration that could decide it, ``stable`` (true only for ``stable``) and ``theory``."""
+    judged = classify_run(scenario, logs, stable, instability)
+    return {
+        "verdict": judged.verdict,
+        "stable": judged.verdict == "stable",
+        "verdict_reason": judged.reason,
+        "verdict_needed_s": judged.needed_s,
+        "theory": theory_summary(scenario),
+    }
 
 
 def to_json_ready(value: Any) -> Any:

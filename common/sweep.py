@@ -24,7 +24,11 @@ Row units: ``duration_s`` (simulated s reached; shorter when the run went unstab
 ``tracking_rmse_m``/``tracking_rmse_z_m`` (m), ``steady_force_error`` (dimensionless,
 ``|f_en - f_op| / |f_op|`` with Euclidean norms of the steady-state means, NaN for
 ``f_op = 0``), ``wall_s`` (s of wall time in the worker), ``energy_*`` (whatever the summary
-holds under ``energy``, flattened).
+holds under ``energy``, flattened). ``verdict`` is stable/unstable/undetermined (``stable`` is
+true only for stable), ``verdict_needed_s`` the duration that could decide an undetermined point;
+``theory_*`` are the linear theory's verdict, rightmost growth rate (1/s) and critical damping
+(:mod:`common.theory_report`). ``--until-decided CAP`` reruns undetermined points longer
+(:mod:`common.sweep_decide`).
 """
 
 from __future__ import annotations
@@ -69,11 +73,18 @@ _ID_RE = re.compile(r"^[0-9a-f]{16}$")
 _RANGE_TOL = 1e-9  # in steps: 0:1.5:0.1 includes 1.5 although 15 * 0.1 != 1.5 in floats
 _PARENT_POLL_S = 0.5
 _EXIT_OK, _EXIT_FAILED = 0, 1
+_VERDICTS = ("stable", "unstable", "undetermined")
 
 #: CSV columns after the grid keys; ``energy_*`` columns go before ``wall_s``.
 METRIC_COLUMNS: tuple[str, ...] = (
     "stable",
+    "verdict",
     "instability",
+    "verdict_reason",
+    "verdict_needed_s",
+    "theory_verdict",
+    "theory_growth_per_s",
+    "theory_critical_damping",
     "duration_s",
     "tracking_rmse_m",
     "tracking_rmse_z_m",
@@ -395,9 +406,15 @@ def steady_force_error(steady: Mapping[str, Any]) -> float:
 def summary_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
     """The CSV row's result fields from a run's summary (everything but grid, wall, id)."""
     track = summary.get("tracking") or {}
+    from common.theory_report import theory_columns
+
     row: dict[str, Any] = {
         "stable": bool(summary.get("stable", False)),
+        "verdict": str(summary.get("verdict", "") or ""),
         "instability": str(summary.get("instability", "") or ""),
+        "verdict_reason": str(summary.get("verdict_reason", "") or ""),
+        "verdict_needed_s": _float(summary.get("verdict_needed_s")),
+        **theory_columns(summary.get("theory") or {}),
         "duration_s": _float(summary.get("duration_s")),
         "tracking_rmse_m": _float(track.get("rmse_m")),
         "tracking_rmse_z_m": _float(track.get("rmse_z_m")),
@@ -465,7 +482,7 @@ def _cell(value: Any) -> str:
 
 def parse_cell(column: str, text: str) -> Any:
     """A CSV cell back to a value: ``stable`` bool, ``seed`` int, numbers float, else text."""
-    if column in ("instability", "point_id"):
+    if column in ("instability", "point_id", "verdict", "verdict_reason", "theory_verdict"):
         return text
     if column == "stable":
         return {"true": True, "false": False}.get(text)
@@ -720,7 +737,7 @@ def run_sweep(
         )
         started = time.perf_counter()
         bar = ProgressBar(f"sweep {plan.scenario_name}", stream) if show_progress else None
-        unstable = sum(1 for r in results.rows if r.get("stable") == "false")
+        unstable = sum(1 for r in results.rows if r.get("verdict") == "unstable")
         own_pool = executor is None and bool(pending)
         if own_pool:
             executor = cf.ProcessPoolExecutor(
@@ -751,7 +768,7 @@ def run_sweep(
                 report.computed += 1
                 reached = _float(metrics.get("duration_s"))
                 report.sim_s_computed += reached if math.isfinite(reached) else 0.0
-                unstable += 0 if metrics.get("stable") else 1
+                unstable += 1 if metrics.get("verdict") == "unstable" else 0
                 if bar is not None:
                     bar.update(
                         report.computed + len(report.failed),
@@ -831,6 +848,14 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--keep-runs", action="store_true", help="keep each point's run folder in DIR/runs/<id>"
     )
+    parser.add_argument(
+        "--until-decided",
+        type=float,
+        default=None,
+        metavar="CAP_S",
+        help="rerun undetermined points longer (doubling, or as long as their verdict says it "
+        "needs) until decided or CAP_S simulated seconds",
+    )
     parser.add_argument("--no-plots", action="store_true", help="skip the stability maps")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -846,6 +871,8 @@ def _command_line(args: argparse.Namespace, out: Path) -> str:
     parts += ["--out", str(out)]
     if args.workers is not None:
         parts += ["--workers", str(args.workers)]
+    if getattr(args, "until_decided", None) is not None:
+        parts += ["--until-decided", repr(args.until_decided)]
     for flag in ("seed_per_point", "keep_runs", "no_plots", "quiet"):
         if getattr(args, flag, False):
             parts.append("--" + flag.replace("_", "-"))
@@ -861,23 +888,33 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     plan = build_plan(args.scenario, args.grid, args.overrides, args.duration, args.seed_per_point)
     out = args.out if args.out is not None else default_sweep_dir(plan)
     print(f"sweep folder: {out} ({len(plan.points)} points)", flush=True)
-    report = run_sweep(
-        plan,
-        out,
-        workers=args.workers,
-        keep_runs=args.keep_runs,
-        show_progress=not args.quiet,
-        command=_command_line(args, out),
-    )
+
+    def run(p: SweepPlan) -> SweepReport:
+        return run_sweep(
+            p,
+            out,
+            workers=args.workers,
+            keep_runs=args.keep_runs,
+            show_progress=not args.quiet,
+            command=_command_line(args, out),
+        )
+
+    report = run(plan)
+    if args.until_decided is not None:
+        from common.sweep_decide import until_decided
+
+        report = until_decided(plan, report, args.until_decided, run)
+        _write_json(out / "sweep.json", report.to_json())
     if not args.no_plots and report.rows:
         from common.sweep_plots import plot_stability_maps
 
         for path in plot_stability_maps(report.rows, plan.axes, out / "plots", plan.scenario_name):
             print(path)
-    stable = sum(1 for r in report.rows if r.get("stable"))
+    counts = {v: sum(1 for r in report.rows if r.get("verdict") == v) for v in _VERDICTS}
     print(
-        f"{len(plan.points)} points: {stable} stable, {len(report.rows) - stable} unstable, "
-        f"{len(report.failed)} failed ({report.computed} run now, {report.skipped} already done)"
+        f"{len(plan.points)} points: {counts['stable']} stable, {counts['unstable']} unstable, "
+        f"{counts['undetermined']} undetermined, {len(report.failed)} failed "
+        f"({report.computed} run now, {report.skipped} already done)"
     )
     for failure in report.failed:
         print(f"failed: {failure['values']}: {failure['error']}", file=sys.stderr)
