@@ -1,4 +1,4 @@
-"""Stability maps of a sweep: grid cells coloured stable / unstable, tracking RMSE written in.
+"""Stability maps of a sweep: cells coloured stable / undetermined / unstable, RMSE written in.
 
 Which map a grid gets (only axes with more than one value count; the others are constants):
 
@@ -12,7 +12,11 @@ Which map a grid gets (only axes with more than one value count; the others are 
 
 Cells are placed by value index, so uneven value lists (``0,0.1,0.5``) still make a grid.
 Numbers in the cells are ``tracking_rmse_m`` in m (3 significant digits). Grey cells have no
-row yet (an interrupted sweep).
+row yet (an interrupted sweep). Colours follow the row's ``verdict`` (``stable`` green,
+``undetermined`` amber, ``unstable`` red; rows without one use ``stable``). On maps with two
+axes the black line is where the linear theory's rightmost growth rate
+(``theory_growth_per_s``, interpolated between cell centres) crosses zero: the stability
+boundary theory predicts, to compare with the simulated cells.
 
 matplotlib is imported inside the functions and drives an Agg canvas per figure, as in
 :mod:`common.plots`.
@@ -40,6 +44,8 @@ if TYPE_CHECKING:
 MAX_MAPS = 50
 MAX_ANNOTATED_CELLS = 600
 _STABLE, _UNSTABLE, _MISSING = "#2ca02c", "#d62728", "#d9d9d9"
+_UNDETERMINED = "#ff9f1c"
+_STATE = {"unstable": 0.0, "undetermined": 0.5, "stable": 1.0}
 
 
 @dataclass(frozen=True)
@@ -90,16 +96,32 @@ def _tick(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else format_value(value)
 
 
+def _state(row: Mapping[str, Any]) -> float:
+    """1 stable, 0.5 undetermined, 0 unstable, NaN no verdict."""
+    verdict = row.get("verdict")
+    if verdict in _STATE:
+        return _STATE[str(verdict)]
+    stable = row.get("stable")
+    return math.nan if stable is None else (1.0 if stable else 0.0)
+
+
+def _number(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return math.nan
+    return float(value)
+
+
 def _cells(
     rows: Sequence[Mapping[str, Any]],
     x: GridAxis,
     y: GridAxis | None,
     fixed: Mapping[str, Any],
-) -> tuple[np.ndarray, np.ndarray]:
-    """(state, rmse) per cell [n_y, n_x]: state 1 stable, 0 unstable, NaN no row."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(state, rmse, theory growth) per cell [n_y, n_x]; state as :func:`_state`."""
     n_y = len(y.values) if y is not None else 1
     state = np.full((n_y, len(x.values)), np.nan)
     rmse = np.full_like(state, np.nan)
+    growth = np.full_like(state, np.nan)
     for row in rows:
         if any(row.get(k) != v for k, v in fixed.items()):
             continue
@@ -108,19 +130,27 @@ def _cells(
             j = y.values.index(row.get(y.key)) if y is not None else 0
         except ValueError:  # a value this grid does not have
             continue
-        stable = row.get("stable")
-        if stable is None:
-            continue
-        state[j, i] = 1.0 if stable else 0.0
-        value = row.get("tracking_rmse_m")
-        rmse[j, i] = float(value) if isinstance(value, int | float) else np.nan
-    return state, rmse
+        state[j, i] = _state(row)
+        rmse[j, i] = _number(row.get("tracking_rmse_m"))
+        growth[j, i] = _number(row.get("theory_growth_per_s"))
+    return state, rmse, growth
+
+
+def _theory_contour(ax: Axes, growth: np.ndarray) -> bool:
+    """The zero level of the theory's growth rate over the cells; True if one was drawn."""
+    n_y, n_x = growth.shape
+    if n_y < 2 or n_x < 2 or not np.all(np.isfinite(growth)):
+        return False
+    if not (growth.min() < 0.0 < growth.max()):
+        return False
+    ax.contour(np.arange(n_x), np.arange(n_y), growth, levels=[0.0], colors="black", linewidths=2.0)
+    return True
 
 
 def _draw(ax: Axes, state: np.ndarray, rmse: np.ndarray, x: GridAxis, y: GridAxis | None) -> None:
     from matplotlib.colors import ListedColormap
 
-    cmap = ListedColormap([_UNSTABLE, _STABLE]).with_extremes(bad=_MISSING)
+    cmap = ListedColormap([_UNSTABLE, _UNDETERMINED, _STABLE]).with_extremes(bad=_MISSING)
     ax.imshow(
         np.ma.masked_invalid(state),
         cmap=cmap,
@@ -153,15 +183,19 @@ def _draw(ax: Axes, state: np.ndarray, rmse: np.ndarray, x: GridAxis, y: GridAxi
         ax.set_yticks([])
 
 
-def _legend(fig: Figure) -> None:
+def _legend(fig: Figure, contour: bool) -> None:
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    handles = [
+    handles: list[Any] = [
         Patch(color=_STABLE, label="stable"),
+        Patch(color=_UNDETERMINED, label="undetermined"),
         Patch(color=_UNSTABLE, label="unstable"),
         Patch(color=_MISSING, label="no result"),
     ]
-    fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize=8)
+    if contour:
+        handles.append(Line2D([], [], color="black", linewidth=2.0, label="theory: growth = 0"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8)
 
 
 def plot_stability_map(
@@ -173,12 +207,13 @@ def plot_stability_map(
     fixed: Mapping[str, Any] | None = None,
 ) -> Path:
     """One map of the rows whose values match ``fixed``; x (and y) are grid axes. PNG path."""
-    state, rmse = _cells(rows, x, y, fixed or {})
+    state, rmse, growth = _cells(rows, x, y, fixed or {})
     fig = _figure(*state.shape[::-1])
     ax = fig.subplots()
     _draw(ax, state, rmse, x, y)
+    contour = y is not None and y.numeric and _theory_contour(ax, growth)
     ax.set_title(f"{title}\n(numbers: tracking RMSE [m])", fontsize=9)
-    _legend(fig)
+    _legend(fig, contour)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=DPI)
