@@ -422,7 +422,7 @@ class StabilityConfig(Section):
     growth_windows: int = _num(1, 1000, "consecutive growing windows called unstable", 3)
     energy_floor_j: float = _num(0.0, 1e6, "energies below this never count as growth (J)", 1e-3)
     settle_energy_j: float = _num(
-        0.0, 1e6, "settled: last window's peak kinetic energy at most this (J)", 1e-6
+        0.0, 1e6, "settled: last window's peak kinetic energy at most this (J)", 1e-5
     )
     settle_gap_m: float = _num(
         0.0, 1e4, "settled: master-slave gap moves at most this in the last window (m)", 1e-3

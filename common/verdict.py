@@ -78,17 +78,21 @@ def robot_masses(scenario: Scenario, role: str) -> tuple[float, Array]:
 
 
 def kinetic_and_gap(scenario: Scenario, role: str, log: TelemetryLog) -> tuple[Array, Array, Array]:
-    """Time (s), kinetic energy (J) and master-slave gap (m; 0 before the first peer state)."""
+    """Time (s), kinetic energy (J) and master-slave gap (m; 0 before the first peer state).
+
+    Missing velocity columns count as rest and a missing peer column as no gap.
+    """
     mass, inertia = robot_masses(scenario, role)
-    t = np.asarray(log.columns["t"], dtype=float)
-    v = np.asarray(log.columns["v"], dtype=float)
-    w = np.asarray(log.columns["omega"], dtype=float)
+    cols = log.columns
+    t = np.asarray(cols.get("t", np.zeros(0)), dtype=float)
+    none = np.zeros((t.size, 3))
+    v = np.asarray(cols.get("v", none), dtype=float)
+    w = np.asarray(cols.get("omega", none), dtype=float)
     kinetic = 0.5 * mass * np.sum(v * v, axis=1) + 0.5 * np.sum(inertia * w * w, axis=1)
-    d = np.asarray(log.columns["p_co"], dtype=float) - np.asarray(
-        log.columns["peer_p_co"], dtype=float
-    )
+    p = np.asarray(cols.get("p_co", none), dtype=float)
+    d = p - np.asarray(cols.get("peer_p_co", p), dtype=float)
     gap = np.nan_to_num(np.linalg.norm(d, axis=1), nan=0.0)
-    return t, kinetic, gap
+    return t, np.nan_to_num(kinetic, nan=0.0), gap
 
 
 def windows(t: Array, kinetic: Array, gap: Array, t0: float, window_s: float) -> Windows:

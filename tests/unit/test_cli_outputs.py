@@ -17,7 +17,7 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     status = teleop(
         ["run", "paper-coordination", "--sim-time", "--duration", "2", "--quiet", "--out", str(out)]
     )
-    assert status == 0
+    assert status == 5  # 2 s cannot show it settled: undetermined (exit 5), summary written
     return out
 
 
@@ -56,3 +56,10 @@ def test_export_of_a_folder_without_telemetry_fails_clearly(
 ) -> None:
     assert teleop(["export", str(tmp_path)]) == 2
     assert "no telemetry" in capsys.readouterr().err
+
+
+def test_the_summary_has_the_three_valued_verdict_and_the_theory(run_dir: Path) -> None:
+    summary = read_summary(run_dir)
+    assert summary["verdict"] == "undetermined" and summary["stable"] is False
+    assert "needs about" in summary["verdict_reason"]
+    assert summary["theory"]["method"] == "roots"

@@ -25,6 +25,8 @@ from common.sweep import (
     GridAxis,
     PointTask,
     SweepError,
+    SweepPlan,
+    SweepReport,
     add_sweep_arguments,
     build_plan,
     parse_grid,
@@ -35,17 +37,24 @@ from common.sweep import (
     steady_force_error,
     summary_metrics,
 )
-from common.sweep_plots import map_layout, plot_stability_maps
+from common.sweep_plots import map_layout, plot_stability_map, plot_stability_maps
 
 SCENARIO = "paper-contact"
 GRID = ("control.attitude=bilateral,coordination", "link.m2s_delay_s=0:0.4:0.2")
 UNSTABLE_ABOVE_S = 0.3  # the fake runner calls delays above this unstable
+DECIDED_FROM_S = 4.0  # ... and stable points shorter than this undetermined
 
 
 class FakeRunner:
     """Stands in for :func:`run_point`: metrics from the point's config; records each call."""
 
-    def __init__(self, fail_delay_s: float | None = None, energy_from_s: float | None = None):
+    def __init__(
+        self,
+        fail_delay_s: float | None = None,
+        energy_from_s: float | None = None,
+        decided_from_s: float = DECIDED_FROM_S,
+    ):
+        self.decided_from_s = decided_from_s
         self.calls: list[str] = []
         self._lock = threading.Lock()
         self.fail_delay_s = fail_delay_s
@@ -58,9 +67,17 @@ class FakeRunner:
         if delay == self.fail_delay_s:
             raise RuntimeError("simulated crash")
         stable = delay < UNSTABLE_ABOVE_S
+        decided = task.scenario.run.duration_s >= self.decided_from_s
+        verdict = ("stable" if decided else "undetermined") if stable else "unstable"
         metrics: dict[str, Any] = {
-            "stable": stable,
+            "stable": verdict == "stable",
+            "verdict": verdict,
             "instability": "" if stable else "master: speed 21 m/s exceeds 20 m/s at t=0.9 s",
+            "verdict_reason": f"fake {verdict}",
+            "verdict_needed_s": math.nan,
+            "theory_verdict": "stable" if stable else "unstable",
+            "theory_growth_per_s": delay - UNSTABLE_ABOVE_S,
+            "theory_critical_damping": 1.0,
             "duration_s": task.scenario.run.duration_s if stable else 0.9,
             "tracking_rmse_m": 0.1 + delay,
             "tracking_rmse_z_m": delay,
@@ -299,13 +316,16 @@ def test_run_point_computes_a_row_and_removes_its_scratch(tmp_path: Path) -> Non
     work = tmp_path / "work" / "p"
     row = run_point(PointTask(scenario, point_id(scenario), work))
     assert not work.exists()
-    assert row["stable"] is True
+    # 0.2 s is far too short to call it stable: undetermined, with the time it needs
+    assert row["stable"] is False and row["verdict"] == "undetermined"
+    assert row["verdict_needed_s"] > 10.0
+    assert row["theory_verdict"] == "stable"
     assert row["duration_s"] == pytest.approx(0.2, abs=0.011)
     assert 0.0 <= row["tracking_rmse_m"] < 1.0 and row["wall_s"] > 0.0
     keep = tmp_path / "kept"
     run_point(PointTask(scenario, point_id(scenario), work, keep_dir=keep))
     summary = json.loads((keep / "summary.json").read_text())
-    assert summary["stable"] is True
+    assert summary["verdict"] == "undetermined" and summary["stable"] is False
     assert (keep / "telemetry" / "master.msgpack").exists() and (keep / "config.toml").exists()
 
 
@@ -318,15 +338,17 @@ def test_sweep_writes_one_complete_row_per_point(tmp_path: Path) -> None:
     assert len(rows) == 6 and len(runner.calls) == 6
     for row in rows:
         for column in header:
-            assert row[column] != "" or (column == "instability" and row["stable"] == "true")
+            assert row[column] != "" or (column == "instability" and row["verdict"] != "unstable")
         assert float(row["tracking_rmse_m"]) == pytest.approx(0.1 + float(row[keys[1]]))
-        assert row["stable"] == ("true" if float(row[keys[1]]) < UNSTABLE_ABOVE_S else "false")
+        below = float(row[keys[1]]) < UNSTABLE_ABOVE_S
+    assert row["verdict"] == ("undetermined" if below else "unstable")  # 2 s < DECIDED_FROM_S
+    assert row["stable"] == "false"
     assert data["status"] == "complete"
     assert (data["points"], data["computed"], data["skipped"]) == (6, 6, 0)
     assert data["scenario"] == SCENARIO and data["grid"][1]["values"] == [0.0, 0.2, 0.4]
     assert [r["index"] for r in data["rows"]] == list(range(6))
     assert data["rows"][0]["control.attitude"] == "bilateral"
-    assert data["rows"][0]["stable"] is True and data["rows"][2]["stable"] is False
+    assert data["rows"][0]["verdict"] == "undetermined" and data["rows"][2]["stable"] is False
     assert data["sim_s_computed"] == pytest.approx(4 * 2.0 + 2 * 0.9)
     assert not (tmp_path / "out" / ".work").exists()
 
@@ -451,7 +473,7 @@ def colour_fraction(path: Path, rgb: str) -> float:
 
 
 def test_stability_maps_show_stable_and_unstable_cells(tmp_path: Path) -> None:
-    data = sweep(tmp_path, FakeRunner())
+    data = sweep(tmp_path, FakeRunner(decided_from_s=0.0))
     axes = [GridAxis(g["key"], tuple(g["values"])) for g in data["grid"]]
     rows = [r for r in data["rows"] if r["control.attitude"] == "bilateral"]
     rows += [r for r in data["rows"] if r["link.m2s_delay_s"] == 0.4]  # coordination: unstable
@@ -472,3 +494,63 @@ def test_no_map_for_three_numeric_axes(tmp_path: Path) -> None:
     axes = axes_of("link.m2s_delay_s=0,1", "link.s2m_delay_s=0,1", "control.damping_m=0,1")
     assert plot_stability_maps([], axes, tmp_path / "plots", SCENARIO) == []
     assert not (tmp_path / "plots").exists()
+
+
+def test_stability_maps_draw_undetermined_cells_in_their_own_colour(tmp_path: Path) -> None:
+    data = sweep(tmp_path, FakeRunner())  # 2 s points: undetermined below 0.3 s, else unstable
+    axes = [GridAxis(g["key"], tuple(g["values"])) for g in data["grid"]]
+    (path,) = [
+        p
+        for p in plot_stability_maps(data["rows"], axes, tmp_path / "plots", SCENARIO)
+        if p.name == "stability_bilateral.png"
+    ]
+    amber, green = "#ff9f1c", "#2ca02c"
+    assert colour_fraction(path, amber) > 0.05
+    assert colour_fraction(path, green) < 0.02  # the legend's patch only
+
+
+def test_theory_contour_is_drawn_where_the_growth_changes_sign(tmp_path: Path) -> None:
+    x = GridAxis("link.m2s_delay_s", (0.0, 0.2, 0.4))
+    y = GridAxis("control.damping_m", (0.0, 1.0, 2.0))
+    rows = [
+        {
+            x.key: a,
+            y.key: b,
+            "verdict": "stable" if b > a * 4 else "unstable",
+            "theory_growth_per_s": a * 4 - b - 0.5,
+            "tracking_rmse_m": 0.1,
+        }
+        for a in x.values
+        for b in y.values
+    ]
+    with_line = plot_stability_map(rows, x, y, tmp_path / "a.png", "t")
+    flat = [{**r, "theory_growth_per_s": -1.0} for r in rows]
+    without = plot_stability_map(flat, x, y, tmp_path / "b.png", "t")
+    assert colour_fraction(with_line, "#000000") > colour_fraction(without, "#000000") + 0.002
+
+
+def test_until_decided_extends_undetermined_points_up_to_the_cap(tmp_path: Path) -> None:
+    from common.sweep_decide import until_decided
+
+    runner = FakeRunner()
+    plan = build_plan(SCENARIO, GRID, duration_s=2.0)
+    out = tmp_path / "out"
+
+    def run(p: SweepPlan) -> SweepReport:
+        return run_sweep(
+            p, out, workers=1, show_progress=False, runner=runner,
+            executor=cf.ThreadPoolExecutor(1),
+        )  # fmt: skip
+
+    report = until_decided(plan, run(plan), 100.0, run)
+    verdicts = [r["verdict"] for r in report.rows]
+    assert verdicts == ["stable", "stable", "unstable"] * 2
+    # the 4 undetermined points reran once at 2 x 2 s = 4 s: decided
+    assert len(runner.calls) == 6 + 4
+    assert [r["duration_s"] for r in report.rows if r["verdict"] == "stable"] == [4.0] * 4
+    capped = until_decided(
+        build_plan(SCENARIO, GRID, duration_s=1.0), run(build_plan(SCENARIO, GRID, duration_s=1.0)),
+        3.0, run,
+    )  # fmt: skip
+    assert {r["verdict"] for r in capped.rows} == {"undetermined", "unstable"}
+    assert max(r["duration_s"] for r in capped.rows) == 3.0

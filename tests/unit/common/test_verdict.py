@@ -2,7 +2,7 @@
 
 Each robot's velocity is ``v_z = A exp(σ t) sin(2π t)`` (m/s, 1 kg, 100 Hz rows); the gap is
 ``0.1 + A exp(σ t) sin(2π t) / 10`` (m). Settling criterion: last window peak energy
-<= 1e-6 J and gap movement <= 1e-3 m, decaying over the last 3 windows of 4 s.
+<= 1e-5 J and gap movement <= 1e-3 m, decaying over the last 3 windows of 4 s.
 """
 
 from __future__ import annotations
@@ -60,10 +60,11 @@ def test_a_run_too_short_for_the_windows_is_undetermined_and_says_how_long() -> 
 
 def test_a_decaying_but_unsettled_run_estimates_the_time_to_settle() -> None:
     sc = scenario()
-    v = judge(sc, 30.0, -0.1)  # energy 0.45x per window: still 1e-4 J at 30 s
+    v = judge(sc, 24.0, -0.1)  # energy 0.45x per window
     assert v.verdict == "undetermined" and "still settling" in v.reason
-    # energy 0.005 exp(-0.2 t) reaches 1e-6 J at t = 42.6 s; the estimate is in windows of 4 s
-    assert 40.0 < v.needed_s < 52.0
+    # peak energy 0.005 exp(-0.2 t) J reaches the settle level at t*; estimated in 4 s windows
+    t_star = math.log(0.005 / sc.stability.settle_energy_j) / 0.2
+    assert t_star - 4.0 < v.needed_s < t_star + 8.0
 
 
 def test_slow_growth_below_the_detector_is_never_stable() -> None:
