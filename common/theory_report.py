@@ -108,8 +108,9 @@ def _not_applicable(scenario: Scenario) -> str:
     return ""
 
 
-def theory_summary(scenario: Scenario) -> dict[str, Any]:
-    """The ``theory`` entry of ``summary.json`` (module docstring)."""
+def theory_summary(scenario: Scenario, with_critical: bool = True) -> dict[str, Any]:
+    """The ``theory`` entry of ``summary.json`` (module docstring); ``with_critical=False``
+    skips the critical damping (the costly part: a root search per damping tried)."""
     ctl, link = scenario.control, scenario.link
     base: dict[str, Any] = {
         "round_trip_s": link.m2s_delay_s + link.s2m_delay_s,
@@ -125,7 +126,7 @@ def theory_summary(scenario: Scenario) -> dict[str, Any]:
             "verdict": "stable",
             "reason": f"{ctl.law}: passive for any constant delay (no linear closed form used)",
         }
-    with_critical = ctl.law in ("paper", "damping")
+    with_critical = with_critical and ctl.law in ("paper", "damping")
     channels: dict[str, dict[str, Any]] = {}
     for channel, axes in _axis_models(scenario).items():
         entries = {}

@@ -145,7 +145,9 @@ def test_killed_sweep_resumes_with_only_the_missing_points(
     assert data["computed"] == N_POINTS - len(done_before)
     assert data["skipped"] == len(done_before)
     assert data["workers"] == 2
-    assert len(data["rows"]) == N_POINTS and all(r["stable"] for r in data["rows"])
+    # 2 s points: too short to be stable, none detected unstable
+    assert len(data["rows"]) == N_POINTS
+    assert all(r["verdict"] == "undetermined" for r in data["rows"])
     assert all(abs(r["duration_s"] - DURATION_S) < 0.05 for r in data["rows"])
     assert data["sim_s_computed"] == pytest.approx(data["computed"] * DURATION_S, rel=0.02)
     for name in ("stability_bilateral.png", "stability_coordination.png"):
