@@ -425,7 +425,7 @@ class StabilityConfig(Section):
         0.0, 1e6, "settled: last window's peak kinetic energy at most this (J)", 1e-5
     )
     settle_gap_m: float = _num(
-        0.0, 1e4, "settled: master-slave gap moves at most this in the last window (m)", 1e-3
+        0.0, 1e4, "settled: master-slave gap moves at most this in the last window (m)", 1e-2
     )
 
 

@@ -59,13 +59,16 @@ class Windows:
 
 def startup_s(scenario: Scenario) -> float:
     """End of the start-up transient (s): coupling ramped in, operator input at its final
-    shape (step/ramp), plus one round trip for the peer to answer."""
+    shape (step/ramp; let go at ``stop_s`` within the run), plus one round trip for the peer
+    to answer."""
     op, link = scenario.operator, scenario.link
     start = scenario.safety.ramp_s
     if op.profile == "step":
         start = max(start, op.start_s)
     elif op.profile == "ramp":
         start = max(start, op.start_s + op.ramp_s)
+    if op.profile in SETTLING_PROFILES and op.stop_s < scenario.run.duration_s:
+        start = max(start, op.stop_s)
     return start + link.m2s_delay_s + link.s2m_delay_s
 
 

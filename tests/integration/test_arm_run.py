@@ -30,9 +30,10 @@ def test_arm_avoidance_runs_distributed_with_the_human_tracker_process(
         "run", "arm-avoidance", "--duration", str(DURATION_S), "--out", "run", timeout_s=150
     )
     run_dir = tmp_path / "run"
-    assert proc.popen.returncode == 0, proc.stderr()[-2000:]
+    # 6 s is too short to show it settled: undetermined (exit 5), never unstable
+    assert proc.popen.returncode == 5, proc.stderr()[-2000:]
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["stable"] is True, summary.get("instability")
+    assert summary["verdict"] == "undetermined", summary.get("instability")
     assert summary["runtime"] == "realtime"
     assert summary["duration_s"] == pytest.approx(DURATION_S, abs=0.1)
     for role in ("master", "slave", "link", "human"):

@@ -24,7 +24,7 @@ from common.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import CliProcess, TeleopCli
 
-EXIT_OK, EXIT_ABORTED = 0, 4
+EXIT_OK, EXIT_ABORTED, EXIT_UNDETERMINED = 0, 4, 5
 NODES = ("master", "slave")
 PLOTS = ("poses.png", "forces.png", "link_delay.png")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -74,12 +74,18 @@ def last_row_t(path: Path) -> float:
 
 
 def assert_finished_run(proc: CliProcess, run_dir: Path) -> dict[str, Any]:
-    """Exit 0, the run folder printed, a stable summary; returns the summary."""
+    """Finished, the run folder printed, not unstable; returns the summary.
+
+    These runs are seconds long: too short to show a settled state, so their verdict is
+    ``undetermined`` (exit 5) unless it is ``stable`` (exit 0), and never ``unstable``.
+    """
     rc = proc.popen.returncode
-    assert rc == EXIT_OK, (rc, proc.stderr()[-2000:])
+    assert rc in (EXIT_OK, EXIT_UNDETERMINED), (rc, proc.stderr()[-2000:])
     assert f"run folder: {run_dir.name}" in proc.stdout()
     summary = load_summary(run_dir)
-    assert summary["stable"] is True, summary.get("instability")
+    assert summary["verdict"] in ("stable", "undetermined"), summary.get("instability")
+    assert summary["stable"] is (summary["verdict"] == "stable")
+    assert rc == (EXIT_OK if summary["verdict"] == "stable" else EXIT_UNDETERMINED)
     return summary
 
 

@@ -32,7 +32,8 @@ def test_the_operator_feels_the_contact_force_through_the_delayed_link(tmp_path:
     s = summary_of(tmp_path, "arm-contact", duration_s=25.0)
     arm = s["arm"]
     print(f"\narm-contact: {json.dumps(arm)}")
-    assert s["stable"], s["instability"]
+    # 25 s ends before the verdict's windows after the 12 s ramp: not unstable is what it shows
+    assert s["verdict"] != "unstable", s["instability"]
     assert s["delays_s"] == {"m2s": 0.54, "s2m": 0.88}
     assert arm["operator_force_n"] == pytest.approx(10.0, rel=1e-3)
     assert arm["force_reflection_error"] <= 0.05, arm

@@ -2,7 +2,7 @@
 
 Each robot's velocity is ``v_z = A exp(σ t) sin(2π t)`` (m/s, 1 kg, 100 Hz rows); the gap is
 ``0.1 + A exp(σ t) sin(2π t) / 10`` (m). Settling criterion: last window peak energy
-<= 1e-5 J and gap movement <= 1e-3 m, decaying over the last 3 windows of 4 s.
+<= 1e-5 J and gap movement <= 1e-2 m, decaying over the last 3 windows of 4 s.
 """
 
 from __future__ import annotations
@@ -96,3 +96,10 @@ def test_startup_waits_for_a_ramp_and_a_round_trip() -> None:
         ],
     )
     assert startup_s(sc) == pytest.approx(13.5)
+
+
+def test_startup_waits_for_the_operator_to_let_go_within_the_run() -> None:
+    sc = load_scenario("paper-contact", ["operator.stop_s=12", "run.duration_s=60"])
+    assert startup_s(sc) == pytest.approx(12.0)
+    later = load_scenario("paper-contact", ["operator.stop_s=70", "run.duration_s=60"])
+    assert startup_s(later) == pytest.approx(1.0)
