@@ -37,6 +37,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.optimize
+from threadpoolctl import threadpool_limits
 
 Array = np.ndarray
 
@@ -167,7 +168,10 @@ def _spectral_roots(model: AxisModel, nodes: int | None = None) -> Array:
     big[:n, :] = 0.0
     big[:n, :n] = A0
     big[:n, -n:] = A1
-    return np.asarray(np.linalg.eigvals(big))
+    # one BLAS thread: a 100-400 square eigenproblem gains nothing from threads, and with the
+    # sweep's worker processes on every core, threaded BLAS runs it ~30x slower
+    with threadpool_limits(limits=1, user_api="blas"):
+        return np.asarray(np.linalg.eigvals(big))
 
 
 def rightmost_roots(model: AxisModel, count: int = 6) -> tuple[list[complex], bool]:
@@ -195,9 +199,10 @@ def rightmost_roots(model: AxisModel, count: int = 6) -> tuple[list[complex], bo
     return roots[:count], drift
 
 
-def predict(model: AxisModel) -> AxisPrediction:
-    """Rightmost root, its growth rate and frequency, and the predicted verdict."""
-    roots, drift = rightmost_roots(model)
+def predict(model: AxisModel, count: int = 6) -> AxisPrediction:
+    """Rightmost root, its growth rate and frequency, and the predicted verdict (``count``
+    rightmost roots kept)."""
+    roots, drift = rightmost_roots(model, count)
     if not roots:
         return AxisPrediction(-math.inf, 0.0, "stable", drift, ())
     lead = roots[0]
@@ -213,7 +218,7 @@ def predict(model: AxisModel) -> AxisPrediction:
 
 def growth_rate(model: AxisModel) -> float:
     """Real part of the rightmost root other than the drift mode (1/s)."""
-    return predict(model).growth_per_s
+    return predict(model, count=2).growth_per_s
 
 
 def critical_damping(model: AxisModel, d_max: float = 1e3) -> float:
@@ -229,10 +234,10 @@ def critical_damping(model: AxisModel, d_max: float = 1e3) -> float:
 
     if g(0.0) < 0.0:
         return 0.0
-    grid = np.concatenate([[0.0], np.geomspace(1e-2, d_max, 31)])
+    grid = np.concatenate([[0.0], np.geomspace(0.05, d_max, 22)])
     prev = 0.0
     for d in grid[1:]:
         if g(float(d)) < 0.0:
-            return float(scipy.optimize.brentq(g, prev, float(d), xtol=1e-5))
+            return float(scipy.optimize.brentq(g, prev, float(d), xtol=1e-4))
         prev = float(d)
     return math.nan

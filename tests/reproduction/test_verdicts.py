@@ -5,7 +5,7 @@
   ``unstable``, as the theory's rightmost roots (+0.19 ... +0.10 1/s) say.
 * For random (coupling stiffness, mass, environment stiffness, delay) points the theory's
   verdict agrees with simulated runs of 60 s. Range: ``K_p`` 10-50 N/m, mass 0.5-2 kg,
-  ``K_sp`` 2-30 N/m, round trip 0-2 s (``m2s`` = ``s2m``), paper law with the simulation-1
+  ``K_sp`` 0-30 N/m, round trip 0-2 s (``m2s`` = ``s2m``), paper law with the simulation-1
   ``K_v`` and attitude gains, at 100 Hz control and 200 Hz physics to keep the test short
   (the theory does not model the discretisation), operator force [-1, 1, 2] N (the target
   stays in view at the softest environment). Points whose rightmost growth rate lies
