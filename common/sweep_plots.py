@@ -195,7 +195,7 @@ def _legend(fig: Figure, contour: bool) -> None:
     ]
     if contour:
         handles.append(Line2D([], [], color="black", linewidth=2.0, label="theory: growth = 0"))
-    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8)
+    fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize=8)
 
 
 def plot_stability_map(
