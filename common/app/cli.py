@@ -249,9 +249,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for warning in summary.get("warnings") or []:
         print(f"teleop: warning: {warning}", file=sys.stderr)
     print(f"run folder: {out}")
-    if not summary["stable"]:
+    return _verdict_status(summary)
+
+
+def _verdict_status(summary: dict[str, Any]) -> int:
+    """Exit status of a finished run from its verdict (one line on stderr unless stable)."""
+    verdict = summary.get("verdict", "stable" if summary["stable"] else "unstable")
+    if verdict == "unstable":
         print(f"UNSTABLE: {summary.get('instability', '')}", file=sys.stderr)
         return ExitCode.UNSTABLE
+    if verdict == "undetermined":
+        print(f"UNDETERMINED: {summary.get('verdict_reason', '')}", file=sys.stderr)
+        return ExitCode.UNDETERMINED
     return ExitCode.OK
 
 

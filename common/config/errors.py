@@ -27,5 +27,6 @@ class ExitCode(IntEnum):
         3  # nothing to talk to (teleop engage found no node listening; a node's peer never came)
     )
     ABORTED = 4  # a distributed run aborted: a process died (the summary names it)
+    UNDETERMINED = 5  # a run too short to tell stable from unstable (the summary says why)
     DISK_FULL = 6  # the disk filled up: one line names where; the summary is written if it fits
     INTERRUPTED = 130  # stopped by Ctrl-C before the end

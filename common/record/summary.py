@@ -21,10 +21,12 @@ from typing import Any
 import numpy as np
 
 from zenoh_teleop.common.bilateral.models import rest_pose
+from zenoh_teleop.common.bilateral.theory_report import theory_summary, theory_warnings
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.math.geometry import Array
 from zenoh_teleop.common.math.stats import median_p99_dict
 from zenoh_teleop.common.record.telemetry import TelemetryLog
+from zenoh_teleop.common.record.verdict import classify_run
 
 SUMMARY_VERSION = 1
 
@@ -249,4 +251,37 @@ def build_summary(
         summary["arm"] = arm_summary(scenario, master, slave)
     if extra:
         summary.update(extra)
+    summary.update(verdict_entries(scenario, logs, stable, instability))
+    summary["warnings"] = [
+        *(summary.get("warnings") or []),
+        *theory_warnings(summary["theory"], summary["verdict"]),
+    ]
     return summary
+
+
+def verdict_entries(
+    scenario: Scenario, logs: Mapping[str, TelemetryLog], stable: bool, instability: str
+) -> dict[str, Any]:
+    """``verdict`` (stable/unstable/undetermined, :mod:`common.record.verdict`), its reason, the
+    duration that could decide it, ``stable`` (true only for ``stable``) and ``theory``."""
+    judged = classify_run(scenario, logs, stable, instability)
+    return {
+        "verdict": judged.verdict,
+        "stable": judged.verdict == "stable",
+        "verdict_reason": judged.reason,
+        "verdict_needed_s": judged.needed_s,
+        "theory": theory_summary(scenario),
+    }
+
+
+def to_json_ready(value: Any) -> Any:
+    """Replace NaN/inf by None recursively so the JSON is standard."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: to_json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_json_ready(v) for v in value]
+    if isinstance(value, np.generic):
+        return to_json_ready(value.item())
+    return value

@@ -65,12 +65,18 @@ def last_row_t(path: Path) -> float:
 
 
 def assert_finished_run(proc: CliProcess, run_dir: Path) -> dict[str, Any]:
-    """Exit 0, the run folder printed, a stable summary; returns the summary."""
+    """Finished, the run folder printed, not unstable; returns the summary.
+
+    These runs are seconds long: too short to show a settled state, so their verdict is
+    ``undetermined`` (exit 5) unless it is ``stable`` (exit 0), and never ``unstable``.
+    """
     rc = proc.popen.returncode
-    assert rc == ExitCode.OK, (rc, proc.stderr()[-2000:])
+    assert rc in (ExitCode.OK, ExitCode.UNDETERMINED), (rc, proc.stderr()[-2000:])
     assert f"run folder: {run_dir.name}" in proc.stdout()
     summary = load_summary(run_dir)
-    assert summary["stable"] is True, summary.get("instability")
+    assert summary["verdict"] in ("stable", "undetermined"), summary.get("instability")
+    assert summary["stable"] is (summary["verdict"] == "stable")
+    assert rc == (ExitCode.OK if summary["verdict"] == "stable" else ExitCode.UNDETERMINED)
     return summary
 
 

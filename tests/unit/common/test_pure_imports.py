@@ -53,6 +53,9 @@ PURE_MODULES: tuple[str, ...] = (
     "zenoh_teleop.common.system.lifetime",
     "zenoh_teleop.common.system.disk",
     "zenoh_teleop.common.record.run_claim",
+    "zenoh_teleop.common.bilateral.stability_theory",
+    "zenoh_teleop.common.bilateral.theory_report",
+    "zenoh_teleop.common.record.verdict",
 )
 FORBIDDEN_PACKAGES: tuple[str, ...] = ("pybullet", "zenoh", "cv2", "matplotlib")
 
