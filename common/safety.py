@@ -13,6 +13,14 @@ Modes (in every state message and telemetry row):
   ``auto_reengage`` is off). α ramps from 0 to 1 over ``ramp_s`` (no force jump), then
   ``engaged``. Losing the peer again during ``align`` returns to ``hold`` from the current α.
 
+Start-up is momentum-neutral: before the first message the node is in ``align`` with α = 0
+and the hold controller acts (both robots start at rest, so it pushes nothing); once the
+first fresh state arrives the coupling ramps in *alone* (:meth:`CouplingSupervisor.hold_weight`
+is 0 until the first change of mode). Blending the one-sided hold spring and damping into
+that first ramp would inject net momentum into a free pair (paper A simulation 2), which the
+coupling never removes: the pair would drift off together. Later ramps (after a ``hold``)
+blend as ``α · coupling + (1 - α) · hold``.
+
 The default ``peer_timeout_s`` is derived from the link: ten sender periods plus half the
 larger one-way delay plus 0.25 s (0.71 s at 500 Hz with 0.54/0.88 s), so a constant delay
 never trips it, jitter of tens of ms does not, nor do the 0.3-0.55 s stalls these shared VMs
@@ -53,7 +61,14 @@ class CouplingSupervisor:
         self.alpha = 0.0
         self.losses = 0
         self.last_change_s = 0.0
+        self.starting = True  # until the first change of mode (see the module docstring)
         self._reengage_requested = False
+
+    def hold_weight(self) -> float:
+        """Weight of the hold controller in the wrench: 1 - α, but 0 during the start-up ramp."""
+        if self.starting and self.alpha > 0.0:
+            return 0.0
+        return 1.0 - self.alpha
 
     def request_engage(self) -> None:
         """The operator asks to re-engage from ``hold`` (needed when ``auto_reengage`` is off).
@@ -89,6 +104,7 @@ class CouplingSupervisor:
         self._enter("hold", t_s)
 
     def _enter(self, mode: str, t_s: float) -> None:
+        self.starting = False
         self.mode = mode
         self.last_change_s = t_s
 

@@ -85,6 +85,14 @@ def test_coordination_poses_converge(tmp_path: Path) -> None:
     assert np.linalg.norm(dz) < 0.01
     # they started 1 m and pi/6 apart: the test is not passing vacuously
     assert summary["tracking"]["max_err_m"] > 0.9
+    # Fig. 5 (issue 17): equal masses and gains, nothing else acting: they meet halfway,
+    # at 2.5 m and pi/4 (starts 2 m / pi/6 and 3 m / pi/3), and stop there (no drift)
+    for side in ("master", "slave"):
+        s = final[side]
+        assert np.linalg.norm(np.subtract(s["p_co"], [0.0, 0.0, 2.5])) < 0.01, side
+        assert np.linalg.norm(np.subtract(s["zeta_co"], [0.0, 0.0, np.pi / 4])) < 0.005, side
+        assert np.linalg.norm(s["v"]) < 1e-3, side
+        assert np.linalg.norm(s["omega"]) < 1e-3, side
 
 
 def test_paper_law_under_internet_delays_is_detected_unstable(tmp_path: Path) -> None:
