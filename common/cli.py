@@ -208,7 +208,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from common.run_folder import default_run_dir
 
     out = args.out if args.out is not None else default_run_dir(scenario.name)
-    if args.sim_time:
+    from common.press_run import is_press
+
+    if is_press(scenario):  # one process whatever the runtime: no master, no link
+        from common.press_run import run_press
+
+        summary = run_press(scenario, out, plots=not args.no_plots)
+    elif args.sim_time:
         from common.run_simtime import run_simtime
 
         summary = run_simtime(scenario, out, show_progress=not args.quiet, plots=not args.no_plots)
@@ -426,8 +432,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_OK
         if args.command == "plot":
             from common.plots import plot_run
+            from common.press_run import plot_press_run
 
-            for path in plot_run(args.run_dir):
+            press = (args.run_dir / "telemetry" / "arm.msgpack").exists()
+            for path in (plot_press_run if press else plot_run)(args.run_dir):
                 print(path)
             return EXIT_OK
         if args.command == "bench":

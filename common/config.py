@@ -500,6 +500,20 @@ class ArmConfig(Section):
     motion_scale: float = _num(
         0.01, 100.0, "tool displacement per master displacement (position scaling)", 1.0
     )
+    task: str = _choice(
+        ("teleop", "press"),
+        "teleoperated over the link, or paper B's autonomous press task alone (common.press_run)",
+        "teleop",
+    )
+    press_depth_m: float = _num(
+        0.0, 0.2, "press task: reference depth past the estimated surface (m)", 0.005
+    )
+    estimate_error_m: Vec3 = _num(
+        -0.5, 0.5, "press task: initial EKF estimate offset from the true surface (m)", (0.0,) * 3
+    )
+    estimate_error_rotvec_rad: Vec3 = _num(
+        -1.0, 1.0, "press task: initial EKF estimate rotation error (rad)", (0.0,) * 3
+    )
 
 
 @dataclass(frozen=True)

@@ -407,6 +407,9 @@ def summary_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
     energy = summary.get("energy")
     if isinstance(energy, Mapping):
         _flatten("energy", energy, row)
+    arm = summary.get("arm")
+    if isinstance(arm, Mapping):  # the press task's figures (common.press_run)
+        _flatten("arm", {k: v for k, v in arm.items() if k.startswith("press_")}, row)
     return row
 
 
@@ -418,6 +421,10 @@ def run_point(task: PointTask) -> dict[str, Any]:
     from common.runtime.lockstep import run_lockstep
 
     started = time.perf_counter()
+    from common.press_run import is_press, run_press_point
+
+    if is_press(task.scenario):
+        return run_press_point(task.scenario, task.keep_dir or task.work_dir, started)
     if task.keep_dir is not None:
         prepare_run_dir(task.keep_dir, task.scenario)
         result = run_lockstep(task.scenario, telemetry_dir(task.keep_dir), build_role)
@@ -861,14 +868,22 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     plan = build_plan(args.scenario, args.grid, args.overrides, args.duration, args.seed_per_point)
     out = args.out if args.out is not None else default_sweep_dir(plan)
     print(f"sweep folder: {out} ({len(plan.points)} points)", flush=True)
+    from common.press_run import is_press
+
+    press = bool(plan.points) and is_press(plan.points[0].scenario)
     report = run_sweep(
         plan,
         out,
         workers=args.workers,
-        keep_runs=args.keep_runs,
+        keep_runs=args.keep_runs or press,  # the press plot overlays the kept runs' curves
         show_progress=not args.quiet,
         command=_command_line(args, out),
     )
+    if not args.no_plots and report.rows and plan.points:
+        from common.press_run import is_press, plot_press_sweep
+
+        if is_press(plan.points[0].scenario):
+            print(plot_press_sweep(report.rows, out))
     if not args.no_plots and report.rows:
         from common.sweep_plots import plot_stability_maps
 
