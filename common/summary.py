@@ -90,7 +90,11 @@ def arm_summary(scenario: Scenario, master: TelemetryLog, slave: TelemetryLog) -
 
     ``operator_force_n``: |steady operator force|; ``contact_force_n``: steady mean normal
     force of the surface on the tool (N); ``force_reflection_error``: their relative
-    difference; ``min_human_distance_m``: the smallest robot-human capsule distance of the run.
+    difference; ``peak_contact_force_n``: the largest normal force (touch-down spike);
+    ``position_gap_m``: |steady master - slave ``p_co``| in channel coordinates (what the
+    operator's hand has travelled beyond the tool), ``master_travel_m``/``tool_travel_m``: how
+    far each moved from its first row (m); ``min_human_distance_m``: the smallest
+    robot-human capsule distance of the run.
     """
     window = scenario.run.steady_window_s
     mm = _steady_mask(np.asarray(master.columns["t"], dtype=float), window)
@@ -102,6 +106,7 @@ def arm_summary(scenario: Scenario, master: TelemetryLog, slave: TelemetryLog) -
     step_us = np.asarray(slave.columns["step_us"], dtype=float)
     finite = distance[np.isfinite(distance)]
     return {
+        **_travel(master, slave, mm, ms),
         "operator_force_n": f_op,
         "contact_force_n": contact,
         "force_reflection_error": abs(f_op - contact) / f_op if f_op > 0 else math.nan,
@@ -115,6 +120,20 @@ def arm_summary(scenario: Scenario, master: TelemetryLog, slave: TelemetryLog) -
             "median": float(np.median(step_us)) if step_us.size else math.nan,
             "p99": float(np.percentile(step_us, 99)) if step_us.size else math.nan,
         },
+    }
+
+
+def _travel(
+    master: TelemetryLog, slave: TelemetryLog, mm: np.ndarray, ms: np.ndarray
+) -> dict[str, float]:
+    """Steady master-slave gap and each side's travel from its first row (m)."""
+    p_m, p_s = _mean(master, "p_co", mm), _mean(slave, "p_co", ms)
+    first_m = np.asarray(master.columns["p_co"], dtype=float)[0]
+    first_s = np.asarray(slave.columns["p_co"], dtype=float)[0]
+    return {
+        "position_gap_m": float(np.linalg.norm(p_m - p_s)),
+        "master_travel_m": float(np.linalg.norm(p_m - first_m)),
+        "tool_travel_m": float(np.linalg.norm(p_s - first_s)),
     }
 
 
