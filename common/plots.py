@@ -197,8 +197,12 @@ def plot_run(run_dir: Path) -> list[Path]:
         "master → slave": _peer_delay_ms(slave),
         "slave → master": _peer_delay_ms(master),
     }
-    return [
+    paths = [
         plot_poses(master, slave, plots / "poses.png"),
         plot_forces(master, slave, plots / "forces.png"),
         plot_link_delay(delays, plots / "link_delay.png"),
     ]
+    from common.avoidance_plots import plot_run_tool_path
+
+    tool_path = plot_run_tool_path(run_dir, slave)  # arm runs with a human: paper B Fig. 7
+    return paths if tool_path is None else [*paths, tool_path]
