@@ -1,4 +1,5 @@
-"""Issue 17: paper B's press task as a user runs it (``teleop run arm-press``, ``teleop sweep``).
+"""Issue 17: paper B's press task as a user runs it (``teleop sweep arm-press``; the single
+runs' figures are checked by test_readme_figures.py).
 
 The shipped scenario tells the camera a wrong pose (2.5 mm along its optical axis, 0.57°
 about its y axis). Measured (seed 0, 2026-12-17): vision-only 53.52 N, fused 41.16 N against
@@ -12,32 +13,8 @@ from pathlib import Path
 import pytest
 
 from common.cli import main as teleop
-from common.run_folder import read_summary
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
-
-
-def _run(out: Path, *sets: str) -> dict:
-    args = ["run", "arm-press", "--quiet", "--out", str(out)]
-    for s in sets:
-        args += ["--set", s]
-    assert teleop(args) == 0
-    return read_summary(out)["arm"]
-
-
-def test_fused_force_error_is_at_least_3x_smaller_than_vision_only(tmp_path: Path) -> None:
-    vision = _run(tmp_path / "v", "arm.estimator=vision")
-    fused = _run(tmp_path / "f", "arm.estimator=fused")
-    assert (tmp_path / "v" / "plots" / "press.png").stat().st_size > 0
-    for arm in (vision, fused):
-        assert arm["press_target_force_n"] == pytest.approx(10200 * 46000 / 56200 * 0.005)
-        assert arm["press_force_error_n"] == pytest.approx(
-            arm["press_force_n"] - arm["press_target_force_n"]
-        )
-    assert vision["press_force_n"] == pytest.approx(53.5, abs=1.0)
-    assert fused["press_force_n"] == pytest.approx(41.2, abs=1.0)
-    assert abs(fused["press_force_error_n"]) * 3.0 <= abs(vision["press_force_error_n"])
-    assert fused["surface_normal_err_deg"] < vision["surface_normal_err_deg"]
 
 
 def test_sweep_over_the_estimator_writes_one_plot_with_both_curves(
@@ -51,3 +28,8 @@ def test_sweep_over_the_estimator_writes_one_plot_with_both_curves(
     header, *rows = (out / "sweep.csv").read_text().splitlines()
     assert "arm_press_force_error_n" in header.split(",")
     assert len(rows) == 2
+    columns = header.split(",")
+    by_estimator = {r.split(",")[0]: dict(zip(columns, r.split(","), strict=True)) for r in rows}
+    vision, fused = (float(by_estimator[k]["arm_press_force_error_n"]) for k in ("vision", "fused"))
+    assert vision == pytest.approx(11.8, abs=1.0)  # +28 %: presses too hard
+    assert abs(fused) * 3.0 <= abs(vision)  # the issue's acceptance bound (measured: 20x)

@@ -11,15 +11,16 @@ Figures measured here (seed 0; `pytest -s` prints them):
 
 * nominal (perfect estimate): 41.7 N = K_p K_e/(K_p + K_e) x 5 mm (series springs);
 * camera told 2.5 mm off along its optical axis and 0.57° about its y axis: vision-only
-  54 N (+30 %), fused 41.4 N (error 0.3 N, ~40x smaller); the estimated normal's error
-  drops from 0.31° to 0.19° and the mean contact moment about the tip with it;
+  53.52 N (+28 %), fused 41.16 N (error 0.58 N, ~20x smaller); the estimated normal's error
+  drops from 0.30° to 0.19° and the mean contact moment about the tip with it (the same
+  figures come from ``teleop run arm-press --set arm.estimator=vision|fused``);
 * the fused filter told the surface is rigid (as the paper assumes) instead of its 46000 N/m:
   ~51 N = K_p x 5 mm, since the filter then places the plane at the pressed tip.
 
 Paper: vision-only ≈ 65 N against a 50 N target, fused "very close" to 50 N. The paper's
 50 N is K_p x 5 mm on a surface it treats as rigid: our fused-rigid run gives exactly that;
 with the stiffness known the fused run matches the perfect-estimate nominal instead. The
-vision-only excess (+30 % here, +30 % in the paper) is set by the calibration error chosen.
+vision-only excess (+28 % here, +30 % in the paper) is set by the calibration error chosen.
 """
 
 from __future__ import annotations
