@@ -125,8 +125,8 @@ class CouplingEndpoint:
         """Coupling blended with the hold controller by the supervisor's α, then limited.
 
         In ``hold`` the slave holds the pose it had on entering hold with a spring-damper and
-        the master is only damped; ``align`` ramps between them, except the momentum-neutral
-        start-up ramp (coupling alone, see ``common.safety``). Channel coordinates (N, N m).
+        the master is only damped; ``align`` ramps between them (the start-up ramp without the
+        slave's hold spring: momentum-neutral, see ``common.safety``). Channel coordinates.
         """
         previous = self.supervisor.mode
         alpha = self.supervisor.update(
@@ -136,13 +136,12 @@ class CouplingEndpoint:
             self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
         coupling = self.controller.wrench(own, dt_s)
         hold_f, hold_tau = -self._hold_damping * own.v, -self._hold_damping * own.omega
-        if self._hold_stiffness is not None:
+        if self._hold_stiffness is not None and not self.supervisor.start_up_ramp:
             p_hold, zeta_hold = self._hold_pose
             hold_f = hold_f + self._hold_stiffness * (own.p_co - p_hold)
             hold_tau = hold_tau + self._hold_stiffness * (own.zeta_co - zeta_hold)
-        w_hold = self.supervisor.hold_weight()  # 1 - α, 0 in the start-up ramp
-        force = alpha * coupling.force + w_hold * hold_f
-        torque = alpha * coupling.torque + w_hold * hold_tau
+        force = alpha * coupling.force + (1.0 - alpha) * hold_f
+        torque = alpha * coupling.torque + (1.0 - alpha) * hold_tau
         force, torque, self.limited = self.limits.apply(force, torque, own.v, own.omega)
         self.last_control = Wrench(force, torque)
         return self.last_control

@@ -15,11 +15,13 @@ Modes (in every state message and telemetry row):
 
 Start-up is momentum-neutral: before the first message the node is in ``align`` with α = 0
 and the hold controller acts (both robots start at rest, so it pushes nothing); once the
-first fresh state arrives the coupling ramps in *alone* (:meth:`CouplingSupervisor.hold_weight`
-is 0 until the first change of mode). Blending the one-sided hold spring and damping into
-that first ramp would inject net momentum into a free pair (paper A simulation 2), which the
-coupling never removes: the pair would drift off together. Later ramps (after a ``hold``)
-blend as ``α · coupling + (1 - α) · hold``.
+first fresh state arrives the coupling ramps in with the hold's damping, (1 - α) on both
+sides, but without the slave's hold spring (``CouplingSupervisor.start_up_ramp``, until the first
+change of mode). The spring acts on the slave alone, towards where it
+started: blended into that first ramp it gives a free pair (paper A simulation 2) a net
+push, which the coupling never removes, and the pair drifts off together. The damping, equal
+on both sides, takes nothing from a pair whose total momentum is zero. Later ramps (after a
+``hold``) blend as ``α · coupling + (1 - α) · hold``.
 
 The default ``peer_timeout_s`` is derived from the link: ten sender periods plus half the
 larger one-way delay plus 0.25 s (0.71 s at 500 Hz with 0.54/0.88 s), so a constant delay
@@ -64,11 +66,10 @@ class CouplingSupervisor:
         self.starting = True  # until the first change of mode (see the module docstring)
         self._reengage_requested = False
 
-    def hold_weight(self) -> float:
-        """Weight of the hold controller in the wrench: 1 - α, but 0 during the start-up ramp."""
-        if self.starting and self.alpha > 0.0:
-            return 0.0
-        return 1.0 - self.alpha
+    @property
+    def start_up_ramp(self) -> bool:
+        """True during the first ramp (the slave's hold spring is left out: module docstring)."""
+        return self.starting and self.alpha > 0.0
 
     def request_engage(self) -> None:
         """The operator asks to re-engage from ``hold`` (needed when ``auto_reengage`` is off).

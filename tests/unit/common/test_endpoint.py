@@ -56,3 +56,28 @@ def test_decoder_is_for_the_peer_role() -> None:
     own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
     assert master.deliver(master.message(0.0, own, Wrench(ZERO, ZERO)), 0.0) is None
     assert master.decoder.rejections == {"wrong_role": 1}
+
+
+def test_start_up_ramp_leaves_the_slave_hold_spring_out() -> None:
+    """Issue 17: in the first ramp the slave's wrench is α·coupling plus damping only (no pull
+    back to its start pose); waiting at α = 0 the spring holds it."""
+    from common.messages import StateMessage, encode
+
+    scenario = load_scenario(
+        "paper-coordination", ["control.K_p=0", "control.K_v=0", "control.K_r=0",
+                               "control.K_omega=0"]
+    )  # fmt: skip
+    clock = [0.0]
+    start = RobotState(np.array([0.0, 0.0, 3.0]), np.zeros(3), np.zeros(3), np.zeros(3))
+    ep = CouplingEndpoint("slave", "s", scenario, 1.0, (1.0, 1.0, 1.0), 500.0, lambda: clock[0],
+                          start)  # fmt: skip
+    moved = RobotState(np.array([0.0, 0.0, 3.1]), np.zeros(3), np.zeros(3), np.zeros(3))
+    waiting = ep.control(moved, 0.002)
+    assert abs(waiting.force[2] - 20.0 * 0.1) < 1e-9  # the hold spring (default 20 N/m)
+    msg = StateMessage(sid="s", role="master", seq=0, t=0.0, ts=0.0, p=np.array([0.0, 0.0, 2.0]),
+                       zeta=np.zeros(3), vel=np.zeros(3), omega=np.zeros(3), f=np.zeros(3),
+                       tau=np.zeros(3), mode="align", extra={}, inc=1)  # fmt: skip
+    assert ep.deliver(encode(msg), 0.0) is not None
+    ramp = ep.control(moved, 0.002)
+    assert ep.supervisor.start_up_ramp
+    assert np.allclose(ramp.force, 0.0)  # zero gains, at rest: no spring pull

@@ -108,26 +108,24 @@ def test_limits_saturate_norms_and_brake_beyond_the_speed_limit() -> None:
     assert not hit and np.allclose(f, [1.0, 0.0, 0.0])
 
 
-def test_start_up_ramp_is_momentum_neutral_later_ramps_blend_the_hold() -> None:
-    """Issue 17: waiting at α = 0 the hold acts (weight 1); the first ramp drops it (weight 0,
-    so a free pair gets no one-sided push); after a hold the ramp blends it as 1 - α."""
+def test_only_the_first_ramp_is_the_start_up_ramp() -> None:
+    """Issue 17: waiting at α = 0 is not the start-up ramp (the hold spring acts); the first
+    ramp is (the endpoint leaves the slave's hold spring out); a ramp after a hold is not."""
     sup = CouplingSupervisor(peer_timeout_s=0.3, fade_s=0.5, ramp_s=1.0)
     run(sup, 0.0, 0.5, fresh_until=-1.0)
-    assert sup.starting and sup.hold_weight() == 1.0
+    assert sup.starting and not sup.start_up_ramp
     run(sup, 0.5, 1.0, fresh_until=10.0)
-    assert sup.mode == "align" and 0.0 < sup.alpha < 1.0 and sup.hold_weight() == 0.0
+    assert sup.mode == "align" and 0.0 < sup.alpha < 1.0 and sup.start_up_ramp
     run(sup, 1.0, 2.0, fresh_until=10.0)
-    assert sup.mode == "engaged" and not sup.starting and sup.hold_weight() == 0.0
+    assert sup.mode == "engaged" and not sup.starting and not sup.start_up_ramp
     run(sup, 2.0, 3.0, fresh_until=2.0)
-    assert sup.mode == "hold" and sup.hold_weight() == 1.0
+    assert sup.mode == "hold"
     run(sup, 3.0, 3.5, fresh_until=10.0)
-    assert sup.mode == "align" and sup.hold_weight() == pytest.approx(1.0 - sup.alpha)
-    assert 0.0 < sup.hold_weight() < 1.0
+    assert sup.mode == "align" and 0.0 < sup.alpha < 1.0 and not sup.start_up_ramp
 
 
-def test_lost_during_the_start_up_ramp_holds_with_full_blend() -> None:
+def test_lost_during_the_start_up_ramp_is_an_ordinary_hold() -> None:
     sup = CouplingSupervisor(peer_timeout_s=0.1, fade_s=0.5, ramp_s=2.0)
     run(sup, 0.0, 1.0, fresh_until=10.0)
     run(sup, 1.0, 1.2, fresh_until=0.99)
-    assert sup.mode == "hold" and not sup.starting
-    assert sup.hold_weight() == pytest.approx(1.0 - sup.alpha)
+    assert sup.mode == "hold" and not sup.starting and not sup.start_up_ramp
