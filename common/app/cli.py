@@ -222,6 +222,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.app.press_run import is_press
     from zenoh_teleop.common.record.run_claim import claim_run_dir
     from zenoh_teleop.common.record.run_folder import default_run_dir
     from zenoh_teleop.common.system.lifetime import StopSignals
@@ -229,7 +230,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else default_run_dir(scenario.name)
     with claim_run_dir(out, force=args.force):
-        if args.sim_time:
+        if is_press(scenario):  # one process whatever the runtime: no master, no link
+            from zenoh_teleop.common.app.press_run import run_press
+
+            summary = run_press(scenario, out, plots=not args.no_plots)
+        elif args.sim_time:
             from zenoh_teleop.common.app.run_simtime import run_simtime
 
             stop_signals = StopSignals()
@@ -426,12 +431,14 @@ def _check_run_dir(command: str, run_dir: Path) -> None:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.app.press_run import plot_press_run
     from zenoh_teleop.common.record.plots import plot_run
     from zenoh_teleop.common.record.telemetry import TelemetryError
 
     _check_run_dir("teleop plot", args.run_dir)
+    press = (args.run_dir / "telemetry" / "arm.msgpack").exists()
     try:
-        paths = plot_run(args.run_dir)
+        paths = plot_press_run(args.run_dir) if press else plot_run(args.run_dir)
     except (TelemetryError, OSError, KeyError, ValueError) as exc:
         print(f"teleop plot: cannot plot {args.run_dir}: {_one_line(exc)}", file=sys.stderr)
         return ExitCode.BAD_INPUT

@@ -322,6 +322,9 @@ def summary_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
     energy = summary.get("energy")
     if isinstance(energy, Mapping):
         _flatten("energy", energy, row)
+    arm = summary.get("arm")
+    if isinstance(arm, Mapping):  # the press task's figures (zenoh_teleop.common.app.press_run)
+        _flatten("arm", {k: v for k, v in arm.items() if k.startswith("press_")}, row)
     return row
 
 
@@ -333,6 +336,10 @@ def run_point(task: PointTask) -> dict[str, Any]:
     from zenoh_teleop.common.runtime.lockstep import run_lockstep
 
     started = time.perf_counter()
+    from zenoh_teleop.common.app.press_run import is_press, run_press_point
+
+    if is_press(task.scenario):
+        return run_press_point(task.scenario, task.keep_dir or task.work_dir, started)
     if task.keep_dir is not None:
         prepare_run_dir(task.keep_dir, task.scenario)
         result = run_lockstep(task.scenario, telemetry_dir(task.keep_dir), build_role)
@@ -853,6 +860,12 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else default_sweep_dir(plan)
     print(f"sweep folder: {out} ({len(plan.points)} points)", flush=True)
 
+    from zenoh_teleop.common.app.press_run import is_press, plot_press_sweep
+
+    press = bool(plan.points) and is_press(plan.points[0].scenario)
+    if press:  # the press plot overlays the kept runs' force curves
+        args = argparse.Namespace(**{**vars(args), "keep_runs": True})
+
     def run(p: SweepPlan) -> SweepReport:
         return _run_here_or_on_cluster(args, p, out, _command_line(args, out), remote)
 
@@ -862,7 +875,9 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
         report = until_decided(plan, report, args.until_decided, run)
         _write_json(out / "sweep.json", report.to_json())
-    if not args.no_plots and report.rows:
+    if not args.no_plots and report.rows and press:
+        print(plot_press_sweep(report.rows, out))
+    elif not args.no_plots and report.rows:
         from zenoh_teleop.common.record.sweep_plots import plot_stability_maps
 
         for path in plot_stability_maps(report.rows, plan.axes, out / "plots", plan.scenario_name):

@@ -144,7 +144,8 @@ class CouplingEndpoint:
         In ``hold`` the slave holds the pose it had on entering hold with a spring-damper; so
         does the master after a link loss (only damped, it drifted under the operator's force
         and re-engaged metres from the slave), while before the first engagement it is only
-        damped. ``align`` ramps between them. Channel coordinates (N, N m).
+        damped. ``align`` ramps between them; the start-up ramp leaves the slave's hold spring
+        out (momentum-neutral, see ``common.bilateral.safety``). Channel coordinates (N, N m).
         """
         previous = self.supervisor.mode
         alpha = self.supervisor.update(
@@ -154,7 +155,10 @@ class CouplingEndpoint:
             self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
         coupling = self.controller.wrench(own, dt_s)
         hold_f, hold_tau = -self._hold_damping * own.v, -self._hold_damping * own.omega
-        if self.role == "slave" or self.supervisor.losses > 0:
+        # the start-up ramp leaves the hold spring out: momentum-neutral (see
+        # common.bilateral.safety)
+        held = self.role == "slave" or self.supervisor.losses > 0
+        if held and not self.supervisor.start_up_ramp:
             p_hold, zeta_hold = self._hold_pose
             hold_f = hold_f + self._hold_stiffness * (own.p_co - p_hold)
             hold_tau = hold_tau + self._hold_stiffness * (own.zeta_co - zeta_hold)

@@ -106,3 +106,26 @@ def test_limits_saturate_norms_and_brake_beyond_the_speed_limit() -> None:
         np.array([1.0, 0.0, 0.0]), np.zeros(3), np.array([0.5, 0, 0]), np.zeros(3)
     )
     assert not hit and np.allclose(f, [1.0, 0.0, 0.0])
+
+
+def test_only_the_first_ramp_is_the_start_up_ramp() -> None:
+    """Issue 17: waiting at α = 0 is not the start-up ramp (the hold spring acts); the first
+    ramp is (the endpoint leaves the slave's hold spring out); a ramp after a hold is not."""
+    sup = CouplingSupervisor(peer_timeout_s=0.3, fade_s=0.5, ramp_s=1.0)
+    run(sup, 0.0, 0.5, fresh_until=-1.0)
+    assert sup.starting and not sup.start_up_ramp
+    run(sup, 0.5, 1.0, fresh_until=10.0)
+    assert sup.mode == "align" and 0.0 < sup.alpha < 1.0 and sup.start_up_ramp
+    run(sup, 1.0, 2.0, fresh_until=10.0)
+    assert sup.mode == "engaged" and not sup.starting and not sup.start_up_ramp
+    run(sup, 2.0, 3.0, fresh_until=2.0)
+    assert sup.mode == "hold"
+    run(sup, 3.0, 3.5, fresh_until=10.0)
+    assert sup.mode == "align" and 0.0 < sup.alpha < 1.0 and not sup.start_up_ramp
+
+
+def test_lost_during_the_start_up_ramp_is_an_ordinary_hold() -> None:
+    sup = CouplingSupervisor(peer_timeout_s=0.1, fade_s=0.5, ramp_s=2.0)
+    run(sup, 0.0, 1.0, fresh_until=10.0)
+    run(sup, 1.0, 1.2, fresh_until=0.99)
+    assert sup.mode == "hold" and not sup.starting and not sup.start_up_ramp
