@@ -15,7 +15,14 @@ def build_master(
     wall_clock: Callable[[], float],
     telemetry: TelemetrySink | None = None,
 ) -> TeleopNode:
-    """The master node of a scenario, driven by the scripted operator of ``[operator]``."""
+    """The master node of a scenario, driven by the scripted operator of ``[operator]``, or
+    by the live one (``profile = "live"``, :mod:`zenoh_teleop.master.live_master`)."""
+    if scenario.operator.profile == "live":
+        from zenoh_teleop.common.bilateral.live_operator import LiveOperator
+        from zenoh_teleop.master.live_master import LiveMasterNode
+
+        live = LiveOperator(scenario.operator, sid, wall_clock)
+        return build_node("master", sid, scenario, live, wall_clock, telemetry, LiveMasterNode)
     return build_node(
         "master", sid, scenario, OperatorInput(scenario.operator), wall_clock, telemetry
     )

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields, replace
@@ -367,7 +368,9 @@ class EnvironmentConfig(Section):
 class OperatorConfig(Section):
     name: ClassVar[str] = "operator"
     profile: str = _choice(
-        ("constant", "step", "ramp", "sine", "piecewise"), "time profile of the wrench", "constant"
+        ("constant", "step", "ramp", "sine", "piecewise", "live"),
+        "time profile of the wrench; live: from teleop/<sid>/operator/input",
+        "constant",
     )
     f_op: Vec3 = _num(-1e4, 1e4, "operator force in the master body frame (N)", (0.0,) * 3)
     tau_op: Vec3 = _num(-1e3, 1e3, "operator torque in the master body frame (N m)", (0.0,) * 3)
@@ -378,6 +381,16 @@ class OperatorConfig(Section):
     points: tuple[tuple[float, ...], ...] = _num(
         -1e4, 1e5, "piecewise-linear [t, fx, fy, fz, tx, ty, tz] rows", (), rows=7
     )
+    # live operator input (profile = "live"; see common/bilateral/operator_wire.py)
+    source: str = field(
+        default="any", metadata={"doc": "accept input only from this src name ('any': all)"}
+    )
+    input_timeout_s: float = _num(0.01, 10.0, "deadman: no fresh input this long -> zero (s)", 0.3)
+    deadman_ramp_s: float = _num(0.0, 10.0, "ramp to zero ending at input_timeout_s (s)", 0.1)
+    max_force_n: float = _num(0.0, 1e4, "limit of the applied operator force norm (N)", 20.0)
+    max_torque_nm: float = _num(0.0, 1e3, "limit of the applied operator torque norm (N m)", 5.0)
+    scale: float = _num(0.0, 100.0, "gain from the input wrench to the applied one", 1.0)
+    axis_mask: Vec6 = _num(0.0, 1.0, "factors on [fx, fy, fz, tx, ty, tz] of the input", (1.0,) * 6)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -387,6 +400,15 @@ class OperatorConfig(Section):
             times = [row[0] for row in self.points]
             if any(b <= a for a, b in itertools.pairwise(times)):
                 raise ConfigError(f"operator.points: times {times} must increase strictly")
+        if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", self.source):
+            raise ConfigError(
+                f"operator.source = {self.source!r}: must be 1..32 chars of [A-Za-z0-9_-]"
+            )
+        if self.deadman_ramp_s > self.input_timeout_s:
+            raise ConfigError(
+                f"operator.deadman_ramp_s = {self.deadman_ramp_s!r}: must be in "
+                f"[0, input_timeout_s = {self.input_timeout_s!r}]"
+            )
 
 
 @dataclass(frozen=True)

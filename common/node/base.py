@@ -152,6 +152,15 @@ class EndpointNode(ABC):
         real-time runtime subscribes ``teleop/<sid>/<name>`` for each. None by default."""
         return {}
 
+    def side_outputs(self) -> Mapping[str, Callable[[], bytes | None]]:
+        """Streams the node puts besides its state: name -> producer called after every tick
+        (None: nothing this tick); the real-time runtime publishes ``teleop/<sid>/<name>``."""
+        return {}
+
+    def status_extra(self) -> dict[str, object]:
+        """Node-kind specific entries of the ~2 Hz JSON status (none by default)."""
+        return {}
+
     def deliver(self, payload: object, recv_wall_s: float) -> StateMessage | None:
         """Hand a received payload to the node; bad or stale messages are counted and dropped.
 

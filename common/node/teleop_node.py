@@ -203,8 +203,11 @@ def build_node(
     external: ExternalWrench,
     wall_clock: Callable[[], float],
     telemetry: TelemetrySink | None = None,
+    node_cls: type[TeleopNode] = TeleopNode,
 ) -> TeleopNode:
     """A node with its PyBullet quadrotor world and its camera (analytic or rendered).
+
+    ``node_cls``: a subclass of :class:`TeleopNode` to build instead (the live master).
 
     A rendered camera with ``[camera] worker`` renders in its own process, one frame late
     (see :mod:`zenoh_teleop.common.sim.camera_worker`); the node's ``close()`` stops that process.
@@ -268,7 +271,7 @@ def build_node(
         )
         node_world = world
     try:
-        return TeleopNode(
+        return node_cls(
             role, sid, scenario, node_world, features, external, wall_clock, telemetry
         )
     except BaseException:

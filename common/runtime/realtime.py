@@ -175,6 +175,9 @@ def run_node_process(
             for name, handler in node.side_inputs().items():
                 box = stack.enter_context(Mailbox(session, f"teleop/{sid}/{name}", 64, time.time))
                 io.side_inputs.append((box, handler))
+            for name, produce in node.side_outputs().items():
+                pub = declare_state_publisher(session, f"teleop/{sid}/{name}")
+                io.side_outputs.append((pub, produce))
             writer.event("engaged", wall=time.time(), t=0.0, incarnation=incarnation)
             record.io = io
             status, reason = _loop(scenario, node, io, stop, opts, record)
@@ -225,6 +228,7 @@ class _NodeIo:
     side_inputs: list[tuple[Mailbox, Callable[[object, float], object]]] = field(
         default_factory=list
     )
+    side_outputs: list[tuple[Any, Callable[[], bytes | None]]] = field(default_factory=list)
 
 
 def _follow_peer(node: EndpointNode, watch: LivelinessWatch) -> None:
@@ -297,6 +301,10 @@ def _loop(
             if msg is not None:
                 delays.append(received_wall - msg.t)
         io.publisher.put(node.tick())
+        for pub, produce in io.side_outputs:
+            extra_payload = produce()
+            if extra_payload is not None:
+                pub.put(extra_payload)
         if not node.verdict.stable:
             return (
                 ExitCode.UNSTABLE,
@@ -318,6 +326,7 @@ def _status(node: EndpointNode, delays: list[float]) -> dict[str, Any]:
         "received": node.endpoint.counters.received,
         "mode": node.supervisor.mode,
         "rejected": node.decoder.rejected_total,
+        **node.status_extra(),
     }
 
 
@@ -356,6 +365,7 @@ class LoopRecord:
         if self.io is not None:
             out["engage_requests"] = self.io.engage_requests
             out["bad_commands"] = self.io.bad_commands
+            out["side_input_overflow"] = sum(box.dropped_overflow for box, _ in self.io.side_inputs)
         if self.rate is not None:
             st = self.rate.stats
             out["loop"] = {
