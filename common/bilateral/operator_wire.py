@@ -1,9 +1,11 @@
 """Wire schema of live teleoperation: the operator's input and the force feedback to the operator.
 
-Two msgpack maps, versioned separately from the state messages (``v`` = :data:`OPERATOR_SCHEMA_VERSION`).
+Two msgpack maps, versioned separately from the state messages
+(``v`` = :data:`OPERATOR_SCHEMA_VERSION`).
 
 **Input**, ``teleop/<sid>/operator/input``, put by an operator device process (``kind`` =
-``"operator_input"``), at any rate (the master samples and holds the newest one at its control rate):
+``"operator_input"``), at any rate (the master samples and holds the newest one at its control
+rate):
 
 ========  ==================================================================  ======
 key       meaning                                                             unit
@@ -347,4 +349,3 @@ def decode_feedback(payload: object, sid: str | None = None) -> OperatorFeedback
         )
     except Exception:  # a driver's loop must not die on a bad sample
         return None
-

@@ -271,9 +271,7 @@ def build_node(
         )
         node_world = world
     try:
-        return node_cls(
-            role, sid, scenario, node_world, features, external, wall_clock, telemetry
-        )
+        return node_cls(role, sid, scenario, node_world, features, external, wall_clock, telemetry)
     except BaseException:
         node_world.close()  # a camera worker must not outlive a node that failed to build
         raise

@@ -131,10 +131,10 @@ def test_config_keys_and_their_errors() -> None:
     assert sc.operator.axis_mask == (1.0,) * 6
     with pytest.raises(ConfigError, match=r"operator.deadman_ramp_s = 0.5: must be in \[0, "):
         cfg(deadman_ramp_s=0.5)
-    with pytest.raises(ConfigError, match="operator.source"):
+    with pytest.raises(ConfigError, match=r"operator\.source"):
         cfg(source="a b")
     with pytest.raises(ConfigError, match=r"operator.max_force_n = -1.0"):
         cfg(max_force_n=-1.0)
-    with pytest.raises(ConfigError, match="operator.axis_mask"):
+    with pytest.raises(ConfigError, match=r"operator\.axis_mask"):
         load_scenario("paper-experiment", ["operator.axis_mask=[0, 0, 2, 0, 0, 0]"])
     assert math.isinf(LiveOperator(cfg(), "s1", Clock()).received_wall_s)
