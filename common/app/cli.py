@@ -127,6 +127,14 @@ def _parser() -> argparse.ArgumentParser:
     _add_scenario_args(human)
     _add_session_args(human)
 
+    operator = sub.add_parser(
+        "operator", help="the operator's device process of a live session ([operator] live)"
+    )
+    from zenoh_teleop.common.app.operator_cli import add_operator_arguments
+
+    add_operator_arguments(operator)
+    _add_session_args(operator)
+
     engage = sub.add_parser(
         "engage",
         help="ask running nodes in hold to re-engage (through align); needed when "
@@ -420,6 +428,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_engage(args)
         if args.command == "human":
             return _cmd_human(args)
+        if args.command == "operator":
+            from zenoh_teleop.common.app.operator_cli import run_operator_command
+
+            return run_operator_command(args, _net(args))
         if args.command == "scenarios":
             for name in list_scenarios():
                 print(name)
