@@ -81,6 +81,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    from zenoh_teleop.common.app.operator_cli import add_run_operator_arguments
+
+    add_run_operator_arguments(run)
 
     for role in ("master", "slave"):
         node = sub.add_parser(
@@ -212,6 +215,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    if args.operator is not None:  # a human drives the master: live operator input
+        if args.sim_time:
+            raise ConfigError("--operator needs real time: drop --sim-time")
+        args.overrides = [*args.overrides, "operator.profile=live"]
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     from zenoh_teleop.common.record.run_folder import default_run_dir
 
@@ -222,9 +229,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         summary = run_simtime(scenario, out, show_progress=not args.quiet, plots=not args.no_plots)
     else:
         from zenoh_teleop.common.app.launcher import run_distributed
+        from zenoh_teleop.common.app.operator_cli import run_foreground_operator
 
         summary = run_distributed(
-            scenario, out, show_progress=not args.quiet, plots=not args.no_plots
+            scenario,
+            out,
+            show_progress=not args.quiet,
+            plots=not args.no_plots,
+            foreground=run_foreground_operator(args),
         )
     for warning in summary.get("warnings") or []:
         print(f"teleop: warning: {warning}", file=sys.stderr)

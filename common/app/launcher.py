@@ -24,6 +24,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
@@ -61,6 +62,8 @@ def roles_of(scenario: Scenario) -> tuple[str, ...]:
 
 
 STARTUP_TIMEOUT_S = 60.0
+# teleop run --operator: (session, sid, stop Event) -> why it ended, run in the foreground
+Foreground = Callable[[zenoh.Session, str, threading.Event], str]
 STOP_TIMEOUT_S = 10.0
 
 
@@ -195,9 +198,17 @@ def _status_line(statuses: dict[str, dict[str, Any]]) -> str:
 
 
 def run_distributed(
-    scenario: Scenario, out: Path, show_progress: bool = True, plots: bool = True
+    scenario: Scenario,
+    out: Path,
+    show_progress: bool = True,
+    plots: bool = True,
+    foreground: Foreground | None = None,
 ) -> dict[str, Any]:
-    """Run a scenario in real time as three processes; returns the merged summary."""
+    """Run a scenario in real time as three processes; returns the merged summary.
+
+    ``foreground`` (``teleop run --operator``): run in this process's terminal instead of the
+    progress line once every process is ready, until it returns (the operator quits) or a node
+    ends; then stop everything (see :mod:`zenoh_teleop.common.app.foreground`)."""
     prepare_run_dir(out, scenario)
     (out / "logs").mkdir(exist_ok=True)
     sid = f"run{secrets.token_hex(4)}"
@@ -210,7 +221,8 @@ def run_distributed(
     procs: dict[str, subprocess.Popen[bytes]] = {}
     exit_codes: dict[str, int | None] = {}
     aborted = ""
-    bar = ProgressBar(f"{scenario.name} (real time)") if show_progress else None
+    show = show_progress and foreground is None
+    bar = ProgressBar(f"{scenario.name} (real time)") if show else None
     net = NetConfig(connect=tuple(f"tcp/127.0.0.1:{p}" for p in ports.values()))
     session = open_session(net, scenario.link.m2s_delay_s + scenario.link.s2m_delay_s)
     watch = LivelinessWatch(session, sid)
@@ -219,7 +231,12 @@ def run_distributed(
         for role in roles:
             with open(out / "logs" / f"{role}.log", "wb") as log:
                 procs[role] = _start(commands[role], log)
-        aborted = _supervise(scenario, out, procs, watch, statuses, bar)
+        if foreground is None:
+            aborted = _supervise(scenario, out, procs, watch, statuses, bar)
+        else:
+            from zenoh_teleop.common.app.foreground import run_foreground
+
+            aborted = run_foreground(foreground, session, sid, procs, watch, out, STARTUP_TIMEOUT_S)
     except KeyboardInterrupt:
         aborted = "interrupted by the user (Ctrl-C)"
     finally:

@@ -27,6 +27,53 @@ def add_operator_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-nm", type=float, default=2.0, help="keyboard torque level limit (N m)")
 
 
+def add_run_operator_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--operator",
+        choices=("keyboard", "replay"),
+        default=None,
+        help="drive the master yourself: this backend runs in the foreground (sets "
+        "operator.profile=live; the keyboard's quit key ends the run)",
+    )
+    p.add_argument(
+        "--operator-file", type=Path, default=None, help="recording for --operator replay"
+    )
+    p.add_argument("--record", type=Path, default=None, help="record the operator's inputs here")
+
+
+def run_foreground_operator(args: argparse.Namespace) -> Any:
+    """The foreground callable of ``teleop run --operator`` (None without ``--operator``)."""
+    if args.operator is None:
+        return None
+    from zenoh_teleop.common.app.operator import run_operator
+
+    backend = _backend(args.operator, args.operator_file, 2.0, 0.2, 20.0, 2.0)
+    record = args.record
+
+    def foreground(session: Any, sid: str, stop: Any) -> str:
+        _, stats = run_operator(session, sid, backend, stop, 100.0, None, record)
+        return stats.reason
+
+    return foreground
+
+
+def _backend(
+    kind: str, file: Path | None, step_n: float, step_nm: float, max_n: float, max_nm: float
+) -> Any:
+    from zenoh_teleop.master.operator_devices import (
+        ForceLevels,
+        KeyboardBackend,
+        ReplayBackend,
+        load_recording,
+    )
+
+    if kind == "replay":
+        if file is None:
+            raise ConfigError("the replay backend needs a file (written by --record)")
+        return ReplayBackend(load_recording(file))
+    return KeyboardBackend(ForceLevels(step_n, step_nm, max_n, max_nm))
+
+
 def _check(name: str, value: float, lo: float, hi: float) -> None:
     if not (lo <= value <= hi):  # NaN fails too
         raise ConfigError(f"{name} = {value!r}: must be a finite number in [{lo}, {hi}]")
@@ -36,13 +83,6 @@ def run_operator_command(args: argparse.Namespace, net: Any) -> int:
     from zenoh_teleop.common.app.operator import run_operator
     from zenoh_teleop.common.runtime.realtime import StopFlag
     from zenoh_teleop.common.transport.net import open_session
-    from zenoh_teleop.master.operator_devices import (
-        ForceLevels,
-        KeyboardBackend,
-        OperatorBackend,
-        ReplayBackend,
-        load_recording,
-    )
 
     _check("--rate", args.rate, 1.0, 1000.0)
     for name, value, hi in (
@@ -52,13 +92,7 @@ def run_operator_command(args: argparse.Namespace, net: Any) -> int:
         ("--max-nm", args.max_nm, 1e3),
     ):
         _check(name, value, 0.0, hi)
-    backend: OperatorBackend
-    if args.backend == "replay":
-        if args.file is None:
-            raise ConfigError("--backend replay needs --file FILE (written by --record)")
-        backend = ReplayBackend(load_recording(args.file))
-    else:
-        backend = KeyboardBackend(ForceLevels(args.step_n, args.step_nm, args.max_n, args.max_nm))
+    backend = _backend(args.backend, args.file, args.step_n, args.step_nm, args.max_n, args.max_nm)
     stop = StopFlag()
     stop.install()
     session = open_session(net)
