@@ -1,0 +1,139 @@
+"""A keyboard session in a real terminal (tmux): ``teleop run --operator keyboard``.
+
+The run is started in a detached tmux session (its own server socket, killed on teardown, with
+every process of the run). Keys are sent with ``tmux send-keys``, the screen read with
+``capture-pane``; the results are read from the run's telemetry:
+
+* three presses of W (up: ``-z`` body force, 3 x 2 N) push the master up; the slave follows one
+  m2s link delay or more later;
+* space returns the operator force to zero;
+* the status screen shows the felt force (the coupling force on the master);
+* ``x`` ends the run with exit 0 and a ``summary.json``; ``--record`` kept the inputs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from zenoh_teleop.common.app.launcher import teleop_command
+from zenoh_teleop.common.config import load_scenario
+from zenoh_teleop.common.record.telemetry import TelemetryFormatError, read_telemetry
+from zenoh_teleop.common.runtime.waiting import wait_until
+from zenoh_teleop.master.operator_devices import load_recording
+
+SCENARIO = load_scenario("paper-experiment", ["camera.mode=analytic"])
+STEP_N = 2.0
+
+
+def _tmux(sock: str, *args: str) -> str:
+    out = subprocess.run(
+        ["tmux", "-L", sock, *args], capture_output=True, text=True, timeout=10, check=False
+    )
+    return out.stdout
+
+
+def _pane_pids(sock: str) -> list[int]:
+    text = _tmux(sock, "list-panes", "-a", "-F", "#{pane_pid}")
+    return [int(x) for x in text.split()]
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(180)
+@pytest.mark.skipif(shutil.which("tmux") is None, reason="needs tmux (apt-get install tmux)")
+def test_keyboard_session_in_tmux(tmp_path: Path) -> None:
+    sock = f"teleop-test-{os.getpid()}"
+    cmd = " ".join(
+        [
+            *teleop_command(),
+            "run",
+            "paper-experiment",
+            "--operator",
+            "keyboard",
+            "--set",
+            "camera.mode=analytic",
+            "--duration",
+            "300",
+            "--record",
+            "rec.msgpack",
+            "--out",
+            "run",
+            "--no-plots",
+        ]
+    )
+    script = tmp_path / "session.sh"
+    script.write_text(f"cd {tmp_path}\n{cmd}\necho $? > rc\n")
+    _tmux(sock, "new-session", "-d", "-s", "op", "-x", "160", "-y", "40", f"bash {script}")
+    pids = _pane_pids(sock)
+    try:
+        screen = lambda: _tmux(sock, "capture-pane", "-p", "-t", "op")  # noqa: E731
+        wait_until(lambda: "mode engaged" in screen(), 90.0, "the engaged status screen")
+        log_path = tmp_path / "run" / "telemetry" / "master.msgpack"
+
+        def rows() -> object:
+            try:
+                return read_telemetry(log_path)
+            except (OSError, TelemetryFormatError):
+                return None
+
+        def master_wall() -> float:
+            log = rows()
+            if log is None or log.n_rows == 0:  # type: ignore[attr-defined]
+                return -math.inf
+            return float(log.columns["wall"][-1])  # type: ignore[attr-defined]
+
+        t_push = time.time()
+        _tmux(sock, "send-keys", "-t", "op", "w", "w", "w")
+        wait_until(lambda: master_wall() > t_push + 4.0, 30.0, "4 s of push")
+        pushed_screen = screen()
+        t_zero = time.time()
+        _tmux(sock, "send-keys", "-t", "op", "Space")
+        wait_until(lambda: master_wall() > t_zero + 1.5, 30.0, "1.5 s after space")
+        _tmux(sock, "send-keys", "-t", "op", "x")
+        rc_file = tmp_path / "rc"
+        wait_until(rc_file.exists, 60.0, "the run to end after the quit key")
+        assert rc_file.read_text().strip() == "0", screen()
+    finally:
+        _tmux(sock, "kill-server")
+        for pid in pids:  # the pane's shell started the run in its process group
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(pid, signal.SIGKILL)
+
+    assert "felt force" in pushed_screen
+    felt = next(line for line in pushed_screen.splitlines() if line.startswith("felt force"))
+    assert "[" in felt
+    assert (tmp_path / "run" / "summary.json").is_file()
+    master = read_telemetry(tmp_path / "run" / "telemetry" / "master.msgpack")
+    slave = read_telemetry(tmp_path / "run" / "telemetry" / "slave.msgpack")
+    m_wall, s_wall = master.columns["wall"], slave.columns["wall"]
+    f_ext = np.asarray(master.columns["f_ext"], dtype=float)
+    pushing = (m_wall > t_push + 0.5) & (m_wall < t_zero)
+    np.testing.assert_allclose(f_ext[pushing], [[0.0, 0.0, -3 * STEP_N]] * int(pushing.sum()))
+    released = m_wall > t_zero + SCENARIO.operator.input_timeout_s
+    assert released.any() and not f_ext[released].any()
+    # up = the camera moves away from the target below it: p_co z grows
+    m_z = np.asarray(master.columns["p_co_true"], dtype=float)[:, 2]
+    s_z = np.asarray(slave.columns["p_co_true"], dtype=float)[:, 2]
+    m_base = float(np.median(m_z[m_wall < t_push]))
+    s_base = float(np.median(s_z[s_wall < t_push]))
+    level = 0.02
+    m_up = np.flatnonzero((m_wall >= t_push) & (m_z - m_base >= level))
+    s_up = np.flatnonzero((s_wall >= t_push) & (s_z - s_base >= level))
+    assert m_up.size and s_up.size, (m_z.max() - m_base, s_z.max() - s_base)
+    lag = float(s_wall[s_up[0]] - m_wall[m_up[0]])
+    assert SCENARIO.link.m2s_delay_s - 0.05 <= lag < 5.0, lag
+    # the recording kept the key levels with their times (the three presses may arrive in one
+    # read of the terminal)
+    recording = load_recording(tmp_path / "rec.msgpack")
+    levels = {r.f[2] for r in recording.rows}
+    assert {0.0, -3 * STEP_N} <= levels <= {0.0, -STEP_N, -2 * STEP_N, -3 * STEP_N}, levels
+    print("figures:", {"slave_lag_s": round(lag, 3), "rows_recorded": len(recording.rows)})
