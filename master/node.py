@@ -23,6 +23,15 @@ def build_master(
 
         live = LiveOperator(scenario.operator, sid, wall_clock)
         return build_node("master", sid, scenario, live, wall_clock, telemetry, LiveMasterNode)
+    if scenario.operator.profile == "replay":
+        from pathlib import Path
+
+        from zenoh_teleop.master.operator_devices import RecordedOperator, load_recording
+
+        recorded = RecordedOperator(
+            load_recording(Path(scenario.operator.replay_file)), scenario.operator
+        )
+        return build_node("master", sid, scenario, recorded, wall_clock, telemetry)
     return build_node(
         "master", sid, scenario, OperatorInput(scenario.operator), wall_clock, telemetry
     )

@@ -31,6 +31,7 @@ same clock; it quits after the last row.
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import sys
@@ -40,9 +41,13 @@ from pathlib import Path
 from typing import IO, Any, Final, Protocol
 
 import msgpack
+import numpy as np
 
+from zenoh_teleop.common.bilateral.live_operator import limit_norm
+from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.operator_wire import OperatorFeedback
-from zenoh_teleop.common.config import ConfigError
+from zenoh_teleop.common.config import ConfigError, OperatorConfig
+from zenoh_teleop.common.math.geometry import Array
 
 RECORDING_KIND: Final = "operator_recording"
 Vec3 = tuple[float, float, float]
@@ -346,3 +351,30 @@ class ReplayBackend:
 
     def close(self) -> None:
         return None
+
+
+class RecordedOperator:
+    """``[operator] profile = "replay"``: a recording as the master's operator wrench at node
+    time ``t_s`` (s from the run's start = s from the recording's start), sample-and-hold, with
+    the live profile's ``scale``, ``axis_mask`` and limits; zero after the last row (where the
+    live master's deadman would have stopped the force). Deterministic, so it runs in simulated
+    time (``--sim-time``, ``teleop sweep``) as well as in real time."""
+
+    def __init__(self, recording: Recording, cfg: OperatorConfig) -> None:
+        self.recording = recording
+        self._times = list(recording.times_s)
+        mask = np.array(cfg.axis_mask, dtype=float)
+        self._rows = []
+        for r in recording.rows:
+            w = cfg.scale * mask * np.array([*r.f, *r.tau], dtype=float)
+            self._rows.append(
+                (limit_norm(w[:3], cfg.max_force_n), limit_norm(w[3:], cfg.max_torque_nm))
+            )
+        self._end_s = self._times[-1]
+
+    def wrench(self, t_s: float, g_co_true: Array, V_true: Array) -> Wrench:
+        i = bisect.bisect_right(self._times, t_s + 1e-9) - 1
+        if i < 0 or t_s > self._end_s + 1e-9:
+            return Wrench(np.zeros(3), np.zeros(3))
+        f, tau = self._rows[i]
+        return Wrench(f.copy(), tau.copy())

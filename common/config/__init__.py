@@ -368,8 +368,8 @@ class EnvironmentConfig(Section):
 class OperatorConfig(Section):
     name: ClassVar[str] = "operator"
     profile: str = _choice(
-        ("constant", "step", "ramp", "sine", "piecewise", "live"),
-        "time profile of the wrench; live: from teleop/<sid>/operator/input",
+        ("constant", "step", "ramp", "sine", "piecewise", "live", "replay"),
+        "time profile of the wrench; live: from teleop/<sid>/operator/input; replay: replay_file",
         "constant",
     )
     f_op: Vec3 = _num(-1e4, 1e4, "operator force in the master body frame (N)", (0.0,) * 3)
@@ -391,6 +391,9 @@ class OperatorConfig(Section):
     max_torque_nm: float = _num(0.0, 1e3, "limit of the applied operator torque norm (N m)", 5.0)
     scale: float = _num(0.0, 100.0, "gain from the input wrench to the applied one", 1.0)
     axis_mask: Vec6 = _num(0.0, 1.0, "factors on [fx, fy, fz, tx, ty, tz] of the input", (1.0,) * 6)
+    replay_file: str = field(
+        default="", metadata={"doc": "profile replay: a `teleop operator --record` file"}
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -404,6 +407,8 @@ class OperatorConfig(Section):
             raise ConfigError(
                 f"operator.source = {self.source!r}: must be 1..32 chars of [A-Za-z0-9_-]"
             )
+        if self.profile == "replay" and not self.replay_file:
+            raise ConfigError("operator.replay_file: profile replay needs a recording file")
         if self.deadman_ramp_s > self.input_timeout_s:
             raise ConfigError(
                 f"operator.deadman_ramp_s = {self.deadman_ramp_s!r}: must be in "

@@ -130,3 +130,46 @@ def test_bad_recording_is_one_clear_error(tmp_path: Path, content: bytes, match:
         load_recording(path)
     with pytest.raises(DeviceError, match="cannot read"):
         load_recording(tmp_path / "missing.msgpack")
+
+
+def test_replay_profile_reproduces_the_recording_tick_for_tick(tmp_path: Path) -> None:
+    from zenoh_teleop.common.config import load_scenario
+    from zenoh_teleop.master.node import build_master
+
+    path = tmp_path / "session.msgpack"
+    rec = Recorder(path, "keyboard", 0.0)
+    levels = [0.0, -2.0, -4.0, -6.0, 0.0, 2.0]
+    times = [0.01 * k for k in range(60)]  # a 100 Hz recording, 0.6 s
+    for k, t in enumerate(times):
+        rec.add(t, Reading((0.0, 0.0, levels[k // 10]), (0.0, 0.0, 0.1 * (k // 10))))
+    rec.close()
+    scenario = load_scenario(
+        "paper-experiment",
+        ["camera.mode=analytic", "operator.profile=replay", f"operator.replay_file='{path}'"],
+    )
+    node = build_master(scenario, "s1", lambda: 0.0)
+    try:
+        applied = []
+        for _ in range(350):  # 0.7 s at 500 Hz
+            t = node.t_s
+            node.tick()
+            applied.append((t, node.last_external.force[2], node.last_external.torque[2]))
+    finally:
+        node.close()
+    for t, fz, tz in applied:
+        k = round(t * 1e6) // 10_000  # the newest row at or before t (rows every 10 ms)
+        want = (levels[k // 10], 0.1 * (k // 10)) if t <= times[-1] + 1e-9 else (0.0, 0.0)
+        assert (fz, tz) == pytest.approx(want, abs=1e-12), t
+
+
+def test_replay_profile_needs_a_readable_file(tmp_path: Path) -> None:
+    from zenoh_teleop.common.config import ConfigError, load_scenario
+    from zenoh_teleop.master.node import build_master
+
+    with pytest.raises(ConfigError, match=r"operator\.replay_file"):
+        load_scenario("paper-experiment", ["operator.profile=replay"])
+    scenario = load_scenario(
+        "paper-experiment", ["operator.profile=replay", f"operator.replay_file='{tmp_path}/no'"]
+    )
+    with pytest.raises(DeviceError, match="cannot read"):
+        build_master(scenario, "s1", lambda: 0.0)
