@@ -59,7 +59,7 @@ from typing import Any
 
 from zenoh_teleop.common.config.errors import ConfigError
 
-IDENTITIES = ("master", "slave", "link", "observer")
+IDENTITIES = ("master", "slave", "link", "observer", "operator")
 NODE_PEERS = {"master": "slave", "slave": "master"}
 # Operator commands (``teleop engage``) come from the operator's side only.
 COMMANDERS = frozenset({"master"})
@@ -225,6 +225,9 @@ def identity_grants(sid: str, identity: str) -> tuple[Grant, ...]:
         publish: tuple[str, ...] = (f"{p}/{identity}/**", f"{p}/status/{identity}")
         if identity in COMMANDERS:
             publish = (*publish, f"{p}/cmd/**")
+        if identity == "master":  # live teleoperation: input from the operator, feedback to it
+            publish = (*publish, f"{p}/operator/feedback")
+            peer_keys = (*peer_keys, f"{p}/operator/input")
         return (
             Grant("publish", ("put",), ("ingress",), publish),
             matched,
@@ -242,6 +245,15 @@ def identity_grants(sid: str, identity: str) -> tuple[Grant, ...]:
             Grant("publish", ("put",), ("ingress",), (f"{p}/net/**",)),
             matched,
             Grant("token", ("liveliness_token",), ("ingress",), (f"{p}/alive/link/*",)),
+        )
+    if identity == "operator":  # the device process of `teleop operator`: alone puts input
+        feedback = (f"{p}/operator/feedback",)
+        return (
+            Grant("publish", ("put",), ("ingress",), (f"{p}/operator/input",)),
+            matched,
+            Grant("subscribe", ("declare_subscriber",), ("ingress",), feedback),
+            Grant("receive", ("put",), ("egress",), feedback),
+            Grant("token", ("liveliness_token",), ("ingress",), (f"{p}/alive/operator/*",)),
         )
     if identity == "observer":
         return (
@@ -632,7 +644,7 @@ def setup_commands(setup: SecureSetupConfig, files: SecureSetupFiles) -> list[st
         f"# router host ({', '.join(router_needs)}):",
         f"teleop router {listen} --zenoh-config {files.router_config}",
     ]
-    for role in ("master", "slave", "link"):
+    for role in ("master", "slave", "link", "operator"):
         lines += [
             f"# {role} host ({needs(role)}):",
             f"teleop {role} --sid {setup.sid} --mode client "

@@ -182,6 +182,11 @@ def test_a_client_without_valid_credentials_cannot_open(secure: SecureNet) -> No
         ("master", "link", "slave", net_state_key(SID, "master")),
         ("observer", "link", "master", net_state_key(SID, "slave")),
         ("slave", "master", "observer", status_key(SID, "master")),
+        # live teleoperation: only the operator drives the master, only the master feeds back
+        ("slave", "operator", "master", f"teleop/{SID}/operator/input"),
+        ("observer", "operator", "master", f"teleop/{SID}/operator/input"),
+        ("master", "operator", "observer", f"teleop/{SID}/operator/input"),
+        ("operator", "master", "observer", f"teleop/{SID}/operator/feedback"),
     ],
 )
 def test_only_the_owner_of_a_key_can_put_on_it(

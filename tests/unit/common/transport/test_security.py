@@ -56,14 +56,25 @@ needs_openssl = pytest.mark.skipif(not HAS_OPENSSL, reason="the openssl tool is 
 # (message, flow) -> key expressions, per identity: the policy written out by hand.
 EXPECTED_ACL: dict[str, dict[tuple[str, str], set[str]]] = {
     "master": {
-        ("put", "ingress"): {f"{P}/master/**", f"{P}/status/master", f"{P}/cmd/**"},
+        ("put", "ingress"): {
+            f"{P}/master/**",
+            f"{P}/status/master",
+            f"{P}/cmd/**",
+            f"{P}/operator/feedback",
+        },
         ("declare_subscriber", "egress"): {f"{P}/**"},
         ("declare_subscriber", "ingress"): {
             f"{P}/net/slave/**",
             f"{P}/slave/**",
+            f"{P}/operator/input",
             f"{P}/cmd/master",
         },
-        ("put", "egress"): {f"{P}/net/slave/**", f"{P}/slave/**", f"{P}/cmd/master"},
+        ("put", "egress"): {
+            f"{P}/net/slave/**",
+            f"{P}/slave/**",
+            f"{P}/operator/input",
+            f"{P}/cmd/master",
+        },
         ("liveliness_token", "ingress"): {f"{P}/alive/master/*"},
         ("declare_liveliness_subscriber", "ingress"): {f"{P}/alive/*/*"},
         ("liveliness_token", "egress"): {f"{P}/alive/*/*"},
@@ -87,6 +98,13 @@ EXPECTED_ACL: dict[str, dict[tuple[str, str], set[str]]] = {
         ("put", "ingress"): {f"{P}/net/**"},
         ("declare_subscriber", "egress"): {f"{P}/**"},
         ("liveliness_token", "ingress"): {f"{P}/alive/link/*"},
+    },
+    "operator": {
+        ("put", "ingress"): {f"{P}/operator/input"},
+        ("declare_subscriber", "egress"): {f"{P}/**"},
+        ("declare_subscriber", "ingress"): {f"{P}/operator/feedback"},
+        ("put", "egress"): {f"{P}/operator/feedback"},
+        ("liveliness_token", "ingress"): {f"{P}/alive/operator/*"},
     },
     "observer": {
         ("declare_subscriber", "ingress"): {f"{P}/**"},
@@ -402,13 +420,14 @@ def test_cli_writes_files_and_prints_one_command_per_host(
     argv = ["--sid", SID, "--out", str(out), "--hosts", "r.example", "--router-listen"]
     assert run_cli([*argv, "tcp/0.0.0.0:7500"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == f"teleop secure-setup: wrote 6 files to {out}"
+    assert lines[0] == f"teleop secure-setup: wrote 7 files to {out}"
     commands = [line for line in lines[1:] if line.startswith("teleop ")]
     assert commands == [
         f"teleop router --listen tcp/0.0.0.0:7500 --zenoh-config {out}/router.json5",
         f"teleop master --sid {SID} --mode client --zenoh-config {out}/master.json5",
         f"teleop slave --sid {SID} --mode client --zenoh-config {out}/slave.json5",
         f"teleop link --sid {SID} --mode client --zenoh-config {out}/link.json5",
+        f"teleop operator --sid {SID} --mode client --zenoh-config {out}/operator.json5",
     ]
     assert zenoh_json(out / "slave.json5", "connect/endpoints") == ["tcp/r.example:7500"]
 
