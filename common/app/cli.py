@@ -210,6 +210,11 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the arm slave's tick and EKF cost; teleop run arm-contact loop timing at 1 kHz",
     )
+    bench.add_argument(
+        "--operator",
+        action="store_true",
+        help="live operator: input-to-applied latency and feedback rate vs bare Zenoh",
+    )
     bench.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
     return parser
 
@@ -412,6 +417,12 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from zenoh_teleop.common.app.bench import run_benchmarks
+
+    if args.operator:  # its own run of master, slave and link; not part of "all benchmarks"
+        from zenoh_teleop.common.app.bench_operator import bench_operator
+
+        print(json.dumps({"operator": bench_operator(min(args.seconds, 60.0))}, indent=2))
+        return ExitCode.OK
 
     report = run_benchmarks(
         sim=args.sim,

@@ -220,7 +220,7 @@ def identity_grants(sid: str, identity: str) -> tuple[Grant, ...]:
     matched = Grant("matched", ("declare_subscriber",), ("egress",), (f"{p}/**",))
     if identity in NODE_PEERS:
         peer = NODE_PEERS[identity]
-        peer_keys = (f"{p}/net/{peer}/**", f"{p}/{peer}/**")  # via the link, or --direct
+        peer_keys: tuple[str, ...] = (f"{p}/net/{peer}/**", f"{p}/{peer}/**")  # link or --direct
         own_commands = f"{p}/cmd/{identity}"
         publish: tuple[str, ...] = (f"{p}/{identity}/**", f"{p}/status/{identity}")
         if identity in COMMANDERS:
