@@ -9,7 +9,8 @@ slave's telemetry and the feedback stream received by the test:
 * the master applies the (clamped) operator force and moves; the slave follows later;
 * every feedback message equals the coupling force of the master's telemetry row of the same
   tick (to 1e-9 N), and feedback comes once per master tick;
-* the operator force is zero from ``input_timeout_s`` + one tick after the kill on;
+* the operator force is zero from ``input_timeout_s`` + one tick after the kill on, and a new
+  operator process (another incarnation) ramps it in again without a jump;
 * every hostile message is rejected and counted by reason; the applied operator force never
   exceeds ``max_force_n``.
 """
@@ -107,6 +108,14 @@ def hostile_inputs(sid: str, now: float) -> list[tuple[str, bytes]]:
     return [kinds[i % len(kinds)] for i in range(10_000)]
 
 
+def start_operator(endpoint: str, sid: str) -> subprocess.Popen[bytes]:
+    """The operator process (its own process group, so a kill -9 takes only it)."""
+    return subprocess.Popen(
+        [sys.executable, "-P", "-c", OPERATOR_SCRIPT, endpoint, sid, str(PUSH_N)],
+        start_new_session=True,
+    )
+
+
 def first_crossing(t: np.ndarray, x: np.ndarray, level: float) -> float:
     hit = np.flatnonzero(np.abs(x) >= level)
     return float(t[hit[0]]) if hit.size else math.inf
@@ -128,22 +137,12 @@ def test_live_operator_push_feedback_deadman_and_flood(node_rig: RigFactory) -> 
 
     session = open_session(NetConfig(connect=(rig.endpoint("master"),)))
     operator: subprocess.Popen[bytes] | None = None
+    second: subprocess.Popen[bytes] | None = None
     try:
         sub = session.declare_subscriber(f"teleop/{rig.sid}/operator/feedback", on_feedback)
         wait_until(lambda: len(feedback) > 100, 20.0, "feedback from the master")
         t_push = time.time()
-        operator = subprocess.Popen(
-            [
-                sys.executable,
-                "-P",
-                "-c",
-                OPERATOR_SCRIPT,
-                rig.endpoint("master"),
-                rig.sid,
-                str(PUSH_N),
-            ],
-            start_new_session=True,
-        )
+        operator = start_operator(rig.endpoint("master"), rig.sid)
 
         def pushed_for(seconds: float) -> bool:
             rig.assert_running("master", "slave", "link")
@@ -174,13 +173,18 @@ def test_live_operator_push_feedback_deadman_and_flood(node_rig: RigFactory) -> 
             pub.put(payload)
         t_flood_end = time.time()
         wait_until(lambda: master_wall_after(t_flood_end + 1.0), 20.0, "the master after the flood")
+        # a new operator process (new incarnation) connects during the push: no force jump
+        t_again = time.time()
+        second = start_operator(rig.endpoint("master"), rig.sid)
+        wait_until(lambda: master_wall_after(t_again + 3.0), 30.0, "the second operator's push")
         sub.undeclare()
     finally:
         session.close()
-        if operator is not None and operator.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(operator.pid, signal.SIGKILL)
-            operator.wait(10.0)
+        for proc in (operator, second):
+            if proc is not None and proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(10.0)
     codes = rig.stop_all()
     assert codes == {"master": 0, "slave": 0, "link": 0}, codes
 
@@ -212,9 +216,18 @@ def test_live_operator_push_feedback_deadman_and_flood(node_rig: RigFactory) -> 
     assert SCENARIO.link.m2s_delay_s - 0.05 <= t_slave - t_master < 5.0, figures
     # 3. deadman: zero from input_timeout_s + one tick after the kill
     after = m_wall >= t_kill + TIMEOUT_S + DT_S
-    assert after.any() and not f_ext[after].any(), figures
-    states = master.columns["op_state"][after]
+    dead = after & (m_wall < t_again)
+    assert dead.any() and not f_ext[dead].any(), figures
+    states = master.columns["op_state"][dead]
     assert set(states) == {"deadman"}, set(states)
+    # the second operator's force ramps in: at most max_force_n per deadman_ramp_s of wall time
+    again = (m_wall >= t_again) & (m_wall <= t_again + 3.0)  # before it is killed at the end
+    fz, wall = f_ext[again, 2], m_wall[again]
+    slope = np.abs(np.diff(fz)) / np.maximum(np.diff(wall), 1e-6)
+    ramp_s = SCENARIO.operator.deadman_ramp_s
+    figures["reconnect_max_slope_n_per_s"] = round(float(slope.max()), 1)
+    assert fz[-1] == pytest.approx(MAX_FORCE_N), figures
+    assert float(slope.max()) <= 1.2 * MAX_FORCE_N / ramp_s, figures
     # 4. feedback: the tick's coupling force (to 1e-9 N), one message per master tick
     decoded = [decode_feedback(p, rig.sid) for p in feedback]
     assert all(fb is not None for fb in decoded)
