@@ -8,7 +8,9 @@ every process of the run). Keys are sent with ``tmux send-keys``, the screen rea
   m2s link delay or more later;
 * space returns the operator force to zero;
 * the status screen shows the felt force (the coupling force on the master);
-* ``x`` ends the run with exit 0 and a ``summary.json``; ``--record`` kept the inputs.
+* ``x`` ends the run with exit 0 and a ``summary.json``; ``--record`` kept the inputs;
+* the recording replayed with ``--sim-time`` (``operator.profile=replay``) is what the master
+  applies at every telemetry row, sample for sample.
 """
 
 from __future__ import annotations
@@ -136,4 +138,48 @@ def test_keyboard_session_in_tmux(tmp_path: Path) -> None:
     recording = load_recording(tmp_path / "rec.msgpack")
     levels = {r.f[2] for r in recording.rows}
     assert {0.0, -3 * STEP_N} <= levels <= {0.0, -STEP_N, -2 * STEP_N, -3 * STEP_N}, levels
-    print("figures:", {"slave_lag_s": round(lag, 3), "rows_recorded": len(recording.rows)})
+    # replay the recorded session in simulated time: the master applies the recording, sample
+    # and hold, at every telemetry row (aligned to the tick: the row's time is the tick's)
+    duration = recording.times_s[-1]
+    replay = subprocess.run(
+        [
+            *teleop_command(),
+            "run",
+            "paper-experiment",
+            "--sim-time",
+            "--set",
+            "camera.mode=analytic",
+            "--set",
+            "operator.profile=replay",
+            "--set",
+            f"operator.replay_file='{tmp_path / 'rec.msgpack'}'",
+            "--duration",
+            f"{duration:.3f}",
+            "--out",
+            str(tmp_path / "replay"),
+            "--no-plots",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=150,
+        check=False,
+    )
+    assert replay.returncode == 0, replay.stderr[-2000:]
+    rlog = read_telemetry(tmp_path / "replay" / "telemetry" / "master.msgpack")
+    t_rows = np.asarray(rlog.columns["t"], dtype=float)
+    f_rows = np.asarray(rlog.columns["f_ext"], dtype=float)
+    times = np.asarray(recording.times_s)
+    forces = np.asarray([r.f for r in recording.rows])
+    idx = np.searchsorted(times, t_rows + 1e-9, side="right") - 1
+    want = np.where((idx >= 0)[:, None], forces[np.maximum(idx, 0)], 0.0)
+    np.testing.assert_allclose(f_rows, want, rtol=0, atol=1e-12)
+    assert np.abs(f_rows[:, 2]).max() == 3 * STEP_N
+    print(
+        "figures:",
+        {
+            "slave_lag_s": round(lag, 3),
+            "rows_recorded": len(recording.rows),
+            "replayed_rows": len(t_rows),
+        },
+    )
