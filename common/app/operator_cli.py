@@ -13,9 +13,10 @@ from zenoh_teleop.common.config import ConfigError
 def add_operator_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--backend",
-        choices=("keyboard", "replay"),
+        choices=("keyboard", "replay", "gamepad", "spacemouse"),
         default="keyboard",
-        help="input device: keyboard (this terminal) or replay (a --record file)",
+        help="input device: keyboard (this terminal), replay (a --record file), gamepad or "
+        "spacemouse (extra: pip install 'zenoh-teleop[devices]')",
     )
     p.add_argument("--file", type=Path, default=None, help="the recording to replay")
     p.add_argument("--record", type=Path, default=None, help="record the inputs to this file")
@@ -30,7 +31,7 @@ def add_operator_arguments(p: argparse.ArgumentParser) -> None:
 def add_run_operator_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--operator",
-        choices=("keyboard", "replay"),
+        choices=("keyboard", "replay", "gamepad", "spacemouse"),
         default=None,
         help="drive the master yourself: this backend runs in the foreground (sets "
         "operator.profile=live; the keyboard's quit key ends the run)",
@@ -67,6 +68,11 @@ def _backend(
         load_recording,
     )
 
+    if kind in ("gamepad", "spacemouse"):
+        from zenoh_teleop.master.operator_hw import GamepadBackend, SpaceMouseBackend
+
+        hw = GamepadBackend if kind == "gamepad" else SpaceMouseBackend
+        return hw(max_n=max_n, max_nm=max_nm)
     if kind == "replay":
         if file is None:
             raise ConfigError("the replay backend needs a file (written by --record)")
