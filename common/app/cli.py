@@ -102,6 +102,10 @@ def _parser() -> argparse.ArgumentParser:
             default=60.0,
             help="seconds to wait for the peer (default 60)",
         )
+        if role == "master":
+            from zenoh_teleop.common.app.operator_cli import add_master_operator_arguments
+
+            add_master_operator_arguments(node)
 
     link = sub.add_parser("link", help="the link emulator (Zenoh relay with netem delays)")
     _add_scenario_args(link)
@@ -253,6 +257,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_node(args: argparse.Namespace) -> int:
+    if getattr(args, "operator", None) is not None:  # teleop master --operator BACKEND
+        from zenoh_teleop.common.app.operator_cli import run_master_with_operator
+
+        return run_master_with_operator(args, _net(args))
     from zenoh_teleop.common.app.roles import build_role
     from zenoh_teleop.common.runtime.realtime import NodeProcessOptions, StopFlag, run_node_process
 
@@ -438,6 +446,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    args.argv = list(argv if argv is not None else sys.argv[1:])
     try:
         if args.command == "run":
             return _cmd_run(args)

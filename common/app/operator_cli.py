@@ -114,3 +114,99 @@ def run_operator_command(args: argparse.Namespace, net: Any) -> int:
         file=sys.stderr,
     )
     return code
+
+
+def add_master_operator_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--operator",
+        choices=("keyboard", "replay", "gamepad", "spacemouse"),
+        default=None,
+        help="drive this master yourself: the node runs as a child process (operator.profile="
+        "live) and this backend in the foreground; its quit key stops the node",
+    )
+    p.add_argument("--operator-file", type=Path, default=None, help="recording for replay")
+    p.add_argument("--record", type=Path, default=None, help="record the operator's inputs here")
+    p.add_argument(
+        "--operator-zenoh-config",
+        default=None,
+        help="Zenoh config of the operator's session (secured: operator.json5)",
+    )
+
+
+_OPERATOR_OPTIONS = ("--operator", "--operator-file", "--record", "--operator-zenoh-config")
+
+
+def _without_operator_options(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+            continue
+        name = arg.split("=", 1)[0]
+        if name in _OPERATOR_OPTIONS:
+            skip = "=" not in arg
+            continue
+        out.append(arg)
+    return out
+
+
+def run_master_with_operator(args: argparse.Namespace, net: Any) -> int:
+    """``teleop master --operator BACKEND``: the master node as a child process (same
+    arguments, ``operator.profile=live``, its output in ``<out>/logs/master.log``) and the
+    operator backend in this terminal; the backend's quit (or the node's end) stops both.
+    Returns the node's exit code."""
+    import os
+    import signal
+    import subprocess
+    import threading
+    from dataclasses import replace
+
+    from zenoh_teleop.common.app.launcher import teleop_command
+    from zenoh_teleop.common.app.operator import run_operator
+    from zenoh_teleop.common.runtime.realtime import StopFlag
+    from zenoh_teleop.common.transport.net import open_session
+
+    backend = _backend(args.operator, args.operator_file, 2.0, 0.2, 20.0, 2.0)
+    out = args.out if args.out is not None else Path("runs") / f"master-{args.sid}"
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    child_argv = [*_without_operator_options(args.argv), "--set", "operator.profile=live"]
+    if args.out is None:
+        child_argv += ["--out", str(out)]
+    # the operator joins where the master listens (on this host) and where it connects
+    local = tuple(ep.replace("0.0.0.0", "127.0.0.1") for ep in args.listen)
+    op_net = replace(
+        net,
+        mode="peer" if net.mode == "peer" else "client",
+        listen=(),
+        connect=local + tuple(args.connect),
+        config_file=args.operator_zenoh_config or net.config_file,
+    )
+    with open(out / "logs" / "master.log", "wb") as log:
+        child = subprocess.Popen(
+            [*teleop_command(), *child_argv],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+    stop = StopFlag()
+    stop.install()
+
+    def watch_child() -> None:
+        child.wait()
+        stop.set()
+
+    threading.Thread(target=watch_child, name="master", daemon=True).start()
+    try:
+        session = open_session(op_net)
+        try:
+            run_operator(session, args.sid, backend, stop, 100.0, None, args.record)
+        finally:
+            session.close()
+    finally:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGTERM)
+        code = child.wait(30.0)
+    print(f"teleop master: node exited with {code} (log: {out / 'logs' / 'master.log'})")
+    return code

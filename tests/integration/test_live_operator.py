@@ -26,6 +26,7 @@ import sys
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import msgpack
@@ -41,6 +42,7 @@ from zenoh_teleop.common.bilateral.operator_wire import (
 from zenoh_teleop.common.config import load_scenario
 from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.common.transport.net import NetConfig, open_session, wait_matched
+from zenoh_teleop.master.operator_devices import Reading, Recorder
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import RigFactory
@@ -262,3 +264,31 @@ def test_live_operator_push_feedback_deadman_and_flood(node_rig: RigFactory) -> 
         assert op["rejections"].get(reason, 0) + overflow >= n, figures
     assert op["rejected_total"] + overflow >= len(hostile), figures
     print("figures:", figures)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(150)
+def test_teleop_master_with_a_replayed_operator_on_its_host(
+    node_rig: RigFactory, tmp_path: Path
+) -> None:
+    """``teleop master --operator replay``: the node as a child, the backend in the foreground;
+    the master applies the recording, and the end of the replay stops the node (exit 0)."""
+    recording = tmp_path / "push.msgpack"
+    rec = Recorder(recording, "keyboard", 0.0)
+    for k in range(2600):  # 100 Hz: 20 s of nothing (the session starts), 3 s of -4 N, 3 s of 0
+        t = 0.01 * k
+        rec.add(t, Reading((0.0, 0.0, -4.0 if 20.0 <= t < 23.0 else 0.0)))
+    rec.close()
+    rig = node_rig(SCENARIO_ARGS)
+    master = rig.start("master", "--operator", "replay", "--operator-file", str(recording))
+    rig.start("slave")
+    rig.start("link")
+    assert master.wait(90.0) == 0, master.stderr()[-2000:]
+    codes = rig.stop_all()
+    assert codes["master"] == 0, codes
+    log = rig.log("master")
+    assert log is not None
+    f_z = np.asarray(log.columns["f_ext"], dtype=float)[:, 2]
+    assert np.isclose(f_z, -4.0).sum() >= 100, "the replayed push never reached the master"
+    assert f_z.min() >= -4.0 - 1e-9
+    assert "node exited with 0" in master.stdout()
