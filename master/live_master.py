@@ -100,6 +100,10 @@ class LiveMasterNode(TeleopNode):
         row = super()._row(t, g_true, own)
         row["op_state"] = self.live.state
         row["op_gain"] = self.live.gain
+        sample = self.live.last_sample  # the held input, as the operator sent it
+        row["op_input_t"] = sample.t if sample is not None else math.nan
+        row["op_input_f"] = list(sample.f) if sample is not None else [math.nan] * 3
+        row["op_input_tau"] = list(sample.tau) if sample is not None else [math.nan] * 3
         return row
 
     def status_extra(self) -> dict[str, object]:

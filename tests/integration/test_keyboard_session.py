@@ -69,7 +69,6 @@ def test_keyboard_session_in_tmux(tmp_path: Path) -> None:
             "rec.msgpack",
             "--out",
             "run",
-            "--no-plots",
         ]
     )
     script = tmp_path / "session.sh"
@@ -114,12 +113,17 @@ def test_keyboard_session_in_tmux(tmp_path: Path) -> None:
     felt = next(line for line in pushed_screen.splitlines() if line.startswith("felt force"))
     assert "[" in felt
     assert (tmp_path / "run" / "summary.json").is_file()
+    assert list((tmp_path / "run" / "plots").glob("*.png")), "no plots"
     master = read_telemetry(tmp_path / "run" / "telemetry" / "master.msgpack")
     slave = read_telemetry(tmp_path / "run" / "telemetry" / "slave.msgpack")
     m_wall, s_wall = master.columns["wall"], slave.columns["wall"]
     f_ext = np.asarray(master.columns["f_ext"], dtype=float)
     pushing = (m_wall > t_push + 0.5) & (m_wall < t_zero)
     np.testing.assert_allclose(f_ext[pushing], [[0.0, 0.0, -3 * STEP_N]] * int(pushing.sum()))
+    # the telemetry keeps the input as sent, with the operator's timestamp
+    sent_f = np.asarray(master.columns["op_input_f"], dtype=float)
+    np.testing.assert_array_equal(sent_f[pushing], f_ext[pushing])
+    assert np.all(master.columns["op_input_t"][pushing] <= m_wall[pushing])
     released = m_wall > t_zero + SCENARIO.operator.input_timeout_s
     assert released.any() and not f_ext[released].any()
     # up = the camera moves away from the target below it: p_co z grows
