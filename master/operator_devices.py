@@ -74,7 +74,9 @@ class OperatorBackend(Protocol):
 
     def read(self, t_s: float) -> Reading: ...
 
-    def render(self, sent: Reading, feedback: OperatorFeedback | None) -> None: ...
+    def render(
+        self, sent: Reading, feedback: OperatorFeedback | None, m2s_s: float | None = None
+    ) -> None: ...
 
     def close(self) -> None: ...
 
@@ -165,8 +167,11 @@ def _fmt(v: Sequence[float]) -> str:
     return "[" + " ".join(f"{x:+7.2f}" for x in v) + "]"
 
 
-def status_lines(sent: Reading, fb: OperatorFeedback | None) -> list[str]:
-    """The keyboard's status screen (also useful for any text front end)."""
+def status_lines(
+    sent: Reading, fb: OperatorFeedback | None, m2s_s: float | None = None
+) -> list[str]:
+    """The keyboard's status screen (also useful for any text front end); ``m2s_s``: the
+    master->slave delay the slave measured (s), from its status."""
     lines = [
         "teleop operator (keyboard)  W/S up/down  arrows x/y  Q/E yaw  space zero  Esc/x quit",
         f"applied force  (N)   {_fmt(sent.f)}   torque (N m) {_fmt(sent.tau)}",
@@ -175,11 +180,13 @@ def status_lines(sent: Reading, fb: OperatorFeedback | None) -> list[str]:
         lines.append("felt force     (N)   (no feedback from the master yet)")
         return lines
     d = "n/a" if fb.d_s2m is None else f"{1e3 * fb.d_s2m:.0f} ms"
+    d_m2s = "n/a" if m2s_s is None else f"{1e3 * m2s_s:.0f} ms"
     gap = "n/a" if fb.gap is None else f"{1e3 * fb.gap:.1f} mm"
     lines += [
         f"felt force     (N)   {_fmt(fb.f)}   torque (N m) {_fmt(fb.tau)}",
         f"master applies (N)   {_fmt(fb.f_op)}",
-        f"mode {fb.mode:8s} coupling {fb.alpha:4.2f}  input {fb.op:8s}  delay s->m {d}  gap {gap}",
+        f"mode {fb.mode:8s} coupling {fb.alpha:4.2f}  input {fb.op:8s}  "
+        f"delay m->s {d_m2s} s->m {d}  gap {gap}",
     ]
     return lines
 
@@ -226,14 +233,18 @@ class KeyboardBackend:
             self.levels.apply(parse_keys(data))
         return self.levels.reading()
 
-    def render(self, sent: Reading, feedback: OperatorFeedback | None) -> None:
+    def render(
+        self, sent: Reading, feedback: OperatorFeedback | None, m2s_s: float | None = None
+    ) -> None:
         import time
 
         now = time.monotonic()
         if now < self._next_render:
             return
         self._next_render = now + 0.1  # 10 Hz is plenty for a human, and cheap
-        text = "\x1b[H" + "".join(line + "\x1b[K\r\n" for line in status_lines(sent, feedback))
+        text = "\x1b[H" + "".join(
+            line + "\x1b[K\r\n" for line in status_lines(sent, feedback, m2s_s)
+        )
         self._out.write(text)
         self._out.flush()
 
@@ -346,7 +357,9 @@ class ReplayBackend:
             self._i += 1
         return self.recording.rows[self._i] if self._i >= 0 else Reading()
 
-    def render(self, sent: Reading, feedback: OperatorFeedback | None) -> None:
+    def render(
+        self, sent: Reading, feedback: OperatorFeedback | None, m2s_s: float | None = None
+    ) -> None:
         return None
 
     def close(self) -> None:

@@ -247,7 +247,7 @@ def identity_grants(sid: str, identity: str) -> tuple[Grant, ...]:
             Grant("token", ("liveliness_token",), ("ingress",), (f"{p}/alive/link/*",)),
         )
     if identity == "operator":  # the device process of `teleop operator`: alone puts input
-        feedback = (f"{p}/operator/feedback",)
+        feedback = (f"{p}/operator/feedback", f"{p}/status/slave")  # + the m2s delay
         return (
             Grant("publish", ("put",), ("ingress",), (f"{p}/operator/input",)),
             matched,

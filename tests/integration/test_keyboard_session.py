@@ -7,7 +7,7 @@ every process of the run). Keys are sent with ``tmux send-keys``, the screen rea
 * three presses of W (up: ``-z`` body force, 3 x 2 N) push the master up; the slave follows one
   m2s link delay or more later;
 * space returns the operator force to zero;
-* the status screen shows the felt force (the coupling force on the master);
+* the status screen shows the felt force (the coupling force on the master) and both delays;
 * ``x`` ends the run with exit 0 and a ``summary.json``; ``--record`` kept the inputs;
 * the recording replayed with ``--sim-time`` (``operator.profile=replay``) is what the master
   applies at every telemetry row, sample for sample.
@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -112,6 +113,11 @@ def test_keyboard_session_in_tmux(tmp_path: Path) -> None:
     assert "felt force" in pushed_screen
     felt = next(line for line in pushed_screen.splitlines() if line.startswith("felt force"))
     assert "[" in felt
+    delays = re.search(r"delay m->s (\d+) ms s->m (\d+) ms", pushed_screen)
+    assert delays is not None, pushed_screen
+    m2s_ms, s2m_ms = int(delays[1]), int(delays[2])
+    assert abs(m2s_ms - 1e3 * SCENARIO.link.m2s_delay_s) < 100, pushed_screen
+    assert abs(s2m_ms - 1e3 * SCENARIO.link.s2m_delay_s) < 100, pushed_screen
     assert (tmp_path / "run" / "summary.json").is_file()
     assert list((tmp_path / "run" / "plots").glob("*.png")), "no plots"
     master = read_telemetry(tmp_path / "run" / "telemetry" / "master.msgpack")

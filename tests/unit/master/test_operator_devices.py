@@ -97,8 +97,9 @@ def test_status_screen_shows_the_felt_force() -> None:
         0.88,
         0.01,
     )
-    text = "\n".join(status_lines(Reading((0, 0, 4.0)), fb))
-    assert "felt force" in text and "-3.50" in text and "880 ms" in text
+    text = "\n".join(status_lines(Reading((0, 0, 4.0)), fb, 0.541))
+    assert "felt force" in text and "-3.50" in text
+    assert "delay m->s 541 ms s->m 880 ms" in text
 
 
 def test_record_then_replay_sample_and_hold(tmp_path: Path) -> None:

@@ -102,8 +102,8 @@ EXPECTED_ACL: dict[str, dict[tuple[str, str], set[str]]] = {
     "operator": {
         ("put", "ingress"): {f"{P}/operator/input"},
         ("declare_subscriber", "egress"): {f"{P}/**"},
-        ("declare_subscriber", "ingress"): {f"{P}/operator/feedback"},
-        ("put", "egress"): {f"{P}/operator/feedback"},
+        ("declare_subscriber", "ingress"): {f"{P}/operator/feedback", f"{P}/status/slave"},
+        ("put", "egress"): {f"{P}/operator/feedback", f"{P}/status/slave"},
         ("liveliness_token", "ingress"): {f"{P}/alive/operator/*"},
     },
     "observer": {
