@@ -15,7 +15,23 @@ def build_master(
     wall_clock: Callable[[], float],
     telemetry: TelemetrySink | None = None,
 ) -> TeleopNode:
-    """The master node of a scenario, driven by the scripted operator of ``[operator]``."""
+    """The master node of a scenario, driven by the scripted operator of ``[operator]``, or
+    by the live one (``profile = "live"``, :mod:`zenoh_teleop.master.live_master`)."""
+    if scenario.operator.profile == "live":
+        from zenoh_teleop.common.bilateral.live_operator import LiveOperator
+        from zenoh_teleop.master.live_master import LiveMasterNode
+
+        live = LiveOperator(scenario.operator, sid, wall_clock)
+        return build_node("master", sid, scenario, live, wall_clock, telemetry, LiveMasterNode)
+    if scenario.operator.profile == "replay":
+        from pathlib import Path
+
+        from zenoh_teleop.master.operator_devices import RecordedOperator, load_recording
+
+        recorded = RecordedOperator(
+            load_recording(Path(scenario.operator.replay_file)), scenario.operator
+        )
+        return build_node("master", sid, scenario, recorded, wall_clock, telemetry)
     return build_node(
         "master", sid, scenario, OperatorInput(scenario.operator), wall_clock, telemetry
     )

@@ -87,6 +87,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    from zenoh_teleop.common.app.operator_cli import add_run_operator_arguments
+
+    add_run_operator_arguments(run)
 
     for role in ("master", "slave"):
         node = sub.add_parser(
@@ -105,6 +108,10 @@ def _parser() -> argparse.ArgumentParser:
             default=60.0,
             help="seconds to wait for the peer (default 60)",
         )
+        if role == "master":
+            from zenoh_teleop.common.app.operator_cli import add_master_operator_arguments
+
+            add_master_operator_arguments(node)
 
     link = sub.add_parser("link", help="the link emulator (Zenoh relay with netem delays)")
     _add_scenario_args(link)
@@ -132,6 +139,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     _add_scenario_args(human)
     _add_session_args(human)
+
+    operator = sub.add_parser(
+        "operator", help="the operator's device process of a live session ([operator] live)"
+    )
+    from zenoh_teleop.common.app.operator_cli import add_operator_arguments
+
+    add_operator_arguments(operator)
+    _add_session_args(operator)
 
     engage = sub.add_parser(
         "engage",
@@ -210,6 +225,11 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="RSS slope per process of a real-time teleop run of --seconds (use 300; Linux)",
     )
+    bench.add_argument(
+        "--operator",
+        action="store_true",
+        help="live operator: input-to-applied latency and feedback rate vs bare Zenoh",
+    )
     bench.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
     bench.add_argument(
         "--scheduler",
@@ -227,6 +247,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from zenoh_teleop.common.record.run_folder import default_run_dir
     from zenoh_teleop.common.system.lifetime import StopSignals
 
+    if args.operator is not None:  # a human drives the master: live operator input
+        if args.sim_time:
+            raise ConfigError("--operator needs real time: drop --sim-time")
+        args.overrides = [*args.overrides, "operator.profile=live"]
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else default_run_dir(scenario.name)
     with claim_run_dir(out, force=args.force):
@@ -247,9 +271,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 stop_signals.restore()
         else:
             from zenoh_teleop.common.app.launcher import run_distributed
+            from zenoh_teleop.common.app.operator_cli import run_foreground_operator
 
             summary = run_distributed(
-                scenario, out, show_progress=not args.quiet, plots=not args.no_plots
+                scenario,
+                out,
+                show_progress=not args.quiet,
+                plots=not args.no_plots,
+                foreground=run_foreground_operator(args),
             )
     for warning in summary.get("warnings") or []:
         print(f"teleop: warning: {warning}", file=sys.stderr)
@@ -281,6 +310,10 @@ def _child_stop_flag() -> Any:
 
 
 def _cmd_node(args: argparse.Namespace) -> int:
+    if getattr(args, "operator", None) is not None:  # teleop master --operator BACKEND
+        from zenoh_teleop.common.app.operator_cli import run_master_with_operator
+
+        return run_master_with_operator(args, _net(args))
     from zenoh_teleop.common.app.roles import build_role
     from zenoh_teleop.common.runtime.realtime import NodeProcessOptions, run_node_process
 
@@ -479,6 +512,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         print(json.dumps({"memory": bench_memory(args.seconds)}, indent=2))
         return ExitCode.OK
+    if args.operator:  # its own run of master, slave and link; not part of "all benchmarks"
+        from zenoh_teleop.common.app.bench_operator import bench_operator
+
+        print(json.dumps({"operator": bench_operator(min(args.seconds, 60.0))}, indent=2))
+        return ExitCode.OK
+
     report = run_benchmarks(
         sim=args.sim,
         transport=args.transport,
@@ -527,6 +566,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(unknown, file=sys.stderr)
         return ExitCode.BAD_INPUT
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
         if args.command == "run":
             return _cmd_run(args)
@@ -540,6 +580,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_engage(args)
         if args.command == "human":
             return _cmd_human(args)
+        if args.command == "operator":
+            from zenoh_teleop.common.app.operator_cli import run_operator_command
+
+            return run_operator_command(args, _net(args))
         if args.command == "scenarios":
             for name in list_scenarios():
                 print(name)
