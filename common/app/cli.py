@@ -283,18 +283,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for warning in summary.get("warnings") or []:
         print(f"teleop: warning: {warning}", file=sys.stderr)
     print(f"run folder: {out}")
-    return _verdict_status(summary)
+    return _verdict_status(summary, live=args.operator is not None)
 
 
-def _verdict_status(summary: dict[str, Any]) -> int:
-    """Exit status of a finished run from its verdict (one line on stderr unless stable)."""
+def _verdict_status(summary: dict[str, Any], live: bool = False) -> int:
+    """Exit status of a finished run from its verdict (one line on stderr unless stable).
+
+    A live session (``--operator``) ends when the person quits, usually before its stability
+    can be judged: undetermined is then reported on stderr and in the summary, and exits 0.
+    """
     verdict = summary.get("verdict", "stable" if summary["stable"] else "unstable")
     if verdict == "unstable":
         print(f"UNSTABLE: {summary.get('instability', '')}", file=sys.stderr)
         return ExitCode.UNSTABLE
     if verdict == "undetermined":
         print(f"UNDETERMINED: {summary.get('verdict_reason', '')}", file=sys.stderr)
-        return ExitCode.UNDETERMINED
+        return ExitCode.OK if live else ExitCode.UNDETERMINED
     return ExitCode.OK
 
 

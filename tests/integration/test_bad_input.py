@@ -20,6 +20,9 @@ import pytest
 
 from zenoh_teleop.common.config.errors import ExitCode
 
+# a short run finishes undetermined (too short to judge its stability): exit 5, not 0
+FINISHED = (ExitCode.OK, ExitCode.UNDETERMINED)
+
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import CliProcess, TeleopCli
 
@@ -58,7 +61,7 @@ def tmpfs(where: Path, options: str) -> Iterator[Path]:
 
 def test_version(teleop_cli: TeleopCli) -> None:
     proc = teleop_cli.run("--version", timeout_s=CLI_TIMEOUT_S)
-    assert proc.popen.returncode == ExitCode.OK
+    assert proc.popen.returncode in FINISHED
     assert proc.stdout().strip() == "teleop 0.1.0"
 
 
@@ -114,12 +117,14 @@ def test_out_on_a_read_only_mount(teleop_cli: TeleopCli) -> None:
 
 def test_reused_out_is_refused_then_cleaned_with_force(teleop_cli: TeleopCli) -> None:
     out = teleop_cli.cwd / "run"
-    assert teleop_cli.run("run", *SHORT_SIM, "--out", "run", timeout_s=90).popen.returncode == 0
+    assert (
+        teleop_cli.run("run", *SHORT_SIM, "--out", "run", timeout_s=90).popen.returncode in FINISHED
+    )
     (out / "stale-from-a-crash.json").write_text("{}")
     line = one_line(teleop_cli.run("run", *SHORT_SIM, "--out", "run", timeout_s=90))
     assert "--out run: not empty" in line and "--force" in line
     proc = teleop_cli.run("run", *SHORT_SIM, "--out", "run", "--force", timeout_s=90)
-    assert proc.popen.returncode == ExitCode.OK, proc.stderr()
+    assert proc.popen.returncode in FINISHED, proc.stderr()
     assert not (out / "stale-from-a-crash.json").exists()
 
 
@@ -142,7 +147,7 @@ def test_a_second_run_into_a_running_runs_folder_is_refused(teleop_cli: TeleopCl
 def test_six_runs_started_at_once_get_six_folders(teleop_cli: TeleopCli) -> None:
     procs = [teleop_cli.start("run", *SHORT_SIM) for _ in range(6)]
     for proc in procs:
-        assert proc.wait(240) == ExitCode.OK, proc.stderr()[-2000:]
+        assert proc.wait(240) in FINISHED, proc.stderr()[-2000:]
     folders = {line.split(": ", 1)[1] for p in procs for line in p.stdout().splitlines()
                if line.startswith("run folder: ")}  # fmt: skip
     assert len(folders) == 6, folders

@@ -17,6 +17,11 @@ from pathlib import Path
 
 import pytest
 
+from zenoh_teleop.common.config.errors import ExitCode
+
+# a short run finishes undetermined (too short to judge its stability): exit 5, not 0
+FINISHED = (ExitCode.OK, ExitCode.UNDETERMINED)
+
 REPO = Path(__file__).resolve().parents[2]
 BUILD_TIMEOUT_S = 240.0
 RUN_TIMEOUT_S = 120.0
@@ -110,5 +115,5 @@ def test_teleop_run_beside_and_under_shadowing_packages(venv: Path, tmp_path: Pa
         cwd=work,
         env=env,
     )
-    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.returncode in FINISHED, run.stderr[-3000:]
     assert (tmp_path / "run" / "summary.json").is_file()

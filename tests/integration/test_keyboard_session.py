@@ -30,9 +30,13 @@ import pytest
 
 from zenoh_teleop.common.app.launcher import teleop_command
 from zenoh_teleop.common.config import load_scenario
+from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.record.telemetry import TelemetryFormatError, read_telemetry
 from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.master.operator_devices import load_recording
+
+# a short run finishes undetermined (too short to judge its stability): exit 5, not 0
+FINISHED = (ExitCode.OK, ExitCode.UNDETERMINED)
 
 SCENARIO = load_scenario("paper-experiment", ["camera.mode=analytic"])
 STEP_N = 2.0
@@ -175,7 +179,7 @@ def test_keyboard_session_in_tmux(tmp_path: Path) -> None:
         timeout=150,
         check=False,
     )
-    assert replay.returncode == 0, replay.stderr[-2000:]
+    assert replay.returncode in FINISHED, replay.stderr[-2000:]
     rlog = read_telemetry(tmp_path / "replay" / "telemetry" / "master.msgpack")
     t_rows = np.asarray(rlog.columns["t"], dtype=float)
     f_rows = np.asarray(rlog.columns["f_ext"], dtype=float)

@@ -93,7 +93,7 @@ def test_kill_9_of_the_launcher_leaves_no_process_of_the_run(
 ) -> None:
     proc = start_and_engage(teleop_cli)
     run_pids = proc_table.descendants(proc.pid)
-    roles = {" ".join(proc_table_cmd(p)[3:4]) for p in run_pids}
+    roles = {" ".join(proc_table_cmd(p)[4:5]) for p in run_pids}
     assert {"master", "slave", "link"} <= roles, roles
     killed = time.monotonic()
     os.kill(proc.pid, signal.SIGKILL)

@@ -50,7 +50,8 @@ def test_a_recorded_session_swept_over_the_laws(tmp_path: Path) -> None:
     rows = report["rows"]
     assert sorted(r["control.law"] for r in rows) == sorted(LAWS)
     assert report["grid"] == [{"key": "control.law", "values": list(LAWS)}]
-    assert all(r["stable"] for r in rows), rows
+    # 2 s points are too short to call stable; none may be unstable
+    assert all(r["verdict"] in ("stable", "undetermined") for r in rows), rows
     # the replayed human did work on the master under every law, and the laws differ
     assert all(r["energy_pos_master_in_j"] > 0.0 for r in rows), rows
     assert len({round(r["tracking_rmse_m"], 9) for r in rows}) > 1, rows

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pytest
 
+from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.record.telemetry import TelemetryFormatError, read_telemetry
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
@@ -112,7 +113,7 @@ def test_stalled_link_reengages_on_current_data(teleop_cli: TeleopCli) -> None:
     (link_pid,) = [
         p
         for p, argv in proc.children().items()
-        if argv[1:4] == ["-m", "zenoh_teleop.common.app.cli", "link"]
+        if argv[1:5] == ["-P", "-m", "zenoh_teleop.common.app.cli", "link"]
     ]
     os.kill(link_pid, signal.SIGSTOP)
     stopped = time.monotonic()
@@ -121,7 +122,7 @@ def test_stalled_link_reengages_on_current_data(teleop_cli: TeleopCli) -> None:
             time.sleep(0.05)
     finally:
         os.kill(link_pid, signal.SIGCONT)
-    assert proc.wait(180.0) == 0, proc.stderr()[-2000:]
+    assert proc.wait(180.0) in (ExitCode.OK, ExitCode.UNDETERMINED), proc.stderr()[-2000:]
 
     report = {role: reengagement(run_dir, role) for role in NODES}
     node_reports = {r: json.loads((tele / f"{r}.json").read_text()) for r in NODES}

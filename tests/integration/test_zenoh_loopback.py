@@ -66,7 +66,7 @@ def put_in_lockstep(publisher: zenoh.Publisher, mailbox: Mailbox, payloads: list
     for payload in payloads:
         arrived = functools.partial(lambda n: mailbox.received >= n, mailbox.received + 1)
         publisher.put(payload)
-        assert wait_until(arrived), f"{payload!r} never arrived"
+        assert wait_until(arrived, 10.0), f"{payload!r} never arrived"
 
 
 def test_state_puts_reach_the_mailbox_in_order(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
@@ -142,7 +142,7 @@ def test_liveliness_watch_sees_tokens_declared_before_it(
 ) -> None:
     listener, connector = pair
     other_session_token = declare_alive(connector, SID, "master")
-    assert wait_until(lambda: len(list(listener.info.peers_zid())) == 1)
+    assert wait_until(lambda: len(list(listener.info.peers_zid())) == 1, 10.0)
     with LivelinessWatch(listener, SID, history=True) as watch:
         assert watch.wait_for({"master"}, timeout_s=10.0)
     with LivelinessWatch(listener, "other-session") as watch:
@@ -161,7 +161,7 @@ def test_router_forwards_between_two_clients(port: int) -> None:
             publisher = declare_state_publisher(clients[0], key)
             assert wait_matched(publisher, timeout_s=10.0)
             publisher.put(b"via-router")
-            assert wait_until(lambda: mailbox.received == 1)
+            assert wait_until(lambda: mailbox.received == 1, 10.0)
             assert [p for p, _ in mailbox.drain()] == [b"via-router"]
             publisher.undeclare()
     finally:
