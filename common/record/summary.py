@@ -291,16 +291,3 @@ def verdict_entries(
         "verdict_needed_s": judged.needed_s,
         "theory": theory_summary(scenario),
     }
-
-
-def to_json_ready(value: Any) -> Any:
-    """Replace NaN/inf by None recursively so the JSON is standard."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: to_json_ready(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [to_json_ready(v) for v in value]
-    if isinstance(value, np.generic):
-        return to_json_ready(value.item())
-    return value
