@@ -367,13 +367,17 @@ def test_dls_reproduces_point_velocity_with_full_row_rank(
     seed: int, n: int, vel: tuple[float, float, float]
 ) -> None:
     J = _jacobian(seed, n)
-    assume(np.linalg.cond(J) < 1e4)
+    # DLS differs from the pseudo-inverse by about (λ/σ_min)² relative: with λ = 1e-6 and a
+    # condition number below 100 (σ_min >= 0.01 σ_max) that is below 1e-7
+    assume(np.linalg.cond(J) < 100.0)
     v = np.array(vel)
     for damping in (1e-6, 0.0):
         qdot = joint_velocity_for_repulsion([J], [v], damping)
         assert qdot.shape == (n,)
-        np.testing.assert_allclose(J @ qdot, v, atol=1e-6)
-        np.testing.assert_allclose(qdot, np.linalg.pinv(J) @ v, atol=1e-6)  # minimum norm
+        reference = np.linalg.pinv(J) @ v  # the minimum-norm solution
+        scale = max(1.0, float(np.linalg.norm(reference)))
+        assert float(np.linalg.norm(J @ qdot - v)) <= 1e-6 * max(1.0, float(np.linalg.norm(v)))
+        assert float(np.linalg.norm(qdot - reference)) <= 1e-6 * scale
 
 
 def test_dls_damping_bounds_joint_speed_near_singularity() -> None:
