@@ -274,6 +274,16 @@ def read_telemetry(path: Path) -> TelemetryLog:
 _MISSING = object()
 
 
+def last_row_time_s(path: Path) -> float:
+    """Sim time ``t`` (s) of the last row of a log that may still be being written: -inf if the
+    file or its header is not there yet, or it has no row."""
+    try:
+        t = read_telemetry(path).columns.get("t")
+    except (OSError, TelemetryFormatError):
+        return -math.inf
+    return float(t[-1]) if t is not None and t.size else -math.inf
+
+
 def _columns(rows: list[dict[str, Any]]) -> dict[str, np.ndarray]:
     keys: dict[str, None] = {}
     for row in rows:

@@ -8,18 +8,19 @@ a deadline; process ids are read from /proc before the launcher is signalled.
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pytest
 
 from zenoh_teleop.common.config.errors import ExitCode
-from zenoh_teleop.common.record.telemetry import TelemetryFormatError, read_telemetry
+from zenoh_teleop.common.record.telemetry import (
+    last_row_time_s,
+)
+from zenoh_teleop.common.runtime.waiting import wait_until
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import CliProcess, ProcessTable, TeleopCli
@@ -29,22 +30,6 @@ ENGAGED_S = 2.0  # both nodes' telemetry past this sim time: the run is fully up
 ALL_GONE_S = 5.0  # the issue's bound: no process of the run alive 5 s after kill -9
 
 
-def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.1)
-
-
-def last_row_t(path: Path) -> float:
-    try:
-        t = read_telemetry(path).columns.get("t")
-    except (OSError, TelemetryFormatError):
-        return -math.inf
-    return float(t[-1]) if t is not None and t.size else -math.inf
-
-
 def start_and_engage(cli: TeleopCli, *extra: str) -> CliProcess:
     """``teleop run`` of the default scenario (rendered cameras in worker processes)."""
     proc = cli.start("run", "--duration", "60", "--out", "run", "--quiet", "--no-plots", *extra)
@@ -52,7 +37,7 @@ def start_and_engage(cli: TeleopCli, *extra: str) -> CliProcess:
 
     def engaged() -> bool:
         assert proc.poll() is None, ("launcher exited early", proc.stderr()[-2000:])
-        return all(last_row_t(tele / f"{r}.msgpack") >= ENGAGED_S for r in NODES)
+        return all(last_row_time_s(tele / f"{r}.msgpack") >= ENGAGED_S for r in NODES)
 
     wait_until(engaged, 90.0, f"both nodes' telemetry past t={ENGAGED_S} s")
     return proc
@@ -129,7 +114,7 @@ def test_interrupting_a_sim_time_run_writes_a_partial_summary_and_plots(
 
     def running() -> bool:
         assert proc.poll() is None, ("exited early", proc.stderr()[-2000:])
-        return last_row_t(run_dir / "telemetry" / "master.msgpack") >= 1.0
+        return last_row_time_s(run_dir / "telemetry" / "master.msgpack") >= 1.0
 
     wait_until(running, 90.0, "simulated time past 1 s")
     os.kill(proc.pid, sig)

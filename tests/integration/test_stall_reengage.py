@@ -9,11 +9,9 @@ master holds its pose instead of drifting, and each node goes hold -> align -> e
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -21,7 +19,11 @@ import numpy as np
 import pytest
 
 from zenoh_teleop.common.config.errors import ExitCode
-from zenoh_teleop.common.record.telemetry import TelemetryFormatError, read_telemetry
+from zenoh_teleop.common.record.telemetry import (
+    last_row_time_s,
+    read_telemetry,
+)
+from zenoh_teleop.common.runtime.waiting import wait_until
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import TeleopCli
@@ -37,22 +39,6 @@ MAX_REENGAGE_SPEED_MPS = 0.6
 # The operator pushes (8 N sine) against the master's hold spring (20 N/m): <= 0.4 m. Only
 # damped (before the fix), it drifted 1.6 m in a 3 s stall.
 MAX_MASTER_DRIFT_M = 0.45
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.1)
-
-
-def last_row_t(path: Path) -> float:
-    try:
-        t = read_telemetry(path).columns.get("t")
-    except (OSError, TelemetryFormatError):
-        return -math.inf
-    return float(t[-1]) if t is not None and t.size else -math.inf
 
 
 def runs_of(modes: Any) -> list[tuple[str, int, int]]:
@@ -107,7 +93,7 @@ def test_stalled_link_reengages_on_current_data(teleop_cli: TeleopCli) -> None:
 
     def engaged() -> bool:
         assert proc.poll() is None, ("launcher exited early", proc.stderr()[-2000:])
-        return all(last_row_t(tele / f"{r}.msgpack") >= STALL_AT_S for r in NODES)
+        return all(last_row_time_s(tele / f"{r}.msgpack") >= STALL_AT_S for r in NODES)
 
     wait_until(engaged, 120.0, f"both nodes past t={STALL_AT_S} s")
     (link_pid,) = [

@@ -15,14 +15,14 @@ import os
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pytest
 
 from zenoh_teleop.common.app.sweep import build_plan
+from zenoh_teleop.common.runtime.waiting import wait_until
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import TeleopCli
@@ -36,15 +36,6 @@ START_TIMEOUT_S = 60.0  # interpreter, Dask and (first point) pybullet imports u
 SWEEP_TIMEOUT_S = 150.0
 DASK = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
 DASK_WORKER = [sys.executable, "-m", "distributed.cli.dask_worker"]
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll ``condition`` every 50 ms until true; fail the test after ``timeout_s`` (s)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.05)
 
 
 class DaskProcesses:

@@ -8,7 +8,6 @@ are those of ARCHITECTURE.md ("Outputs of a run").
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import time
@@ -19,7 +18,11 @@ import numpy as np
 import pytest
 
 from zenoh_teleop.common.config.errors import ExitCode
-from zenoh_teleop.common.record.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
+from zenoh_teleop.common.record.telemetry import (
+    TelemetryLog,
+    last_row_time_s,
+    read_telemetry,
+)
 from zenoh_teleop.common.runtime.waiting import wait_until
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
@@ -53,15 +56,6 @@ ENGAGED_BEFORE_KILL_S = 4.0
 def load_summary(run_dir: Path) -> dict[str, Any]:
     data: dict[str, Any] = json.loads((run_dir / "summary.json").read_text())
     return data
-
-
-def last_row_t(path: Path) -> float:
-    """Sim time of the last row of a log that may still be being written (-inf if none yet)."""
-    try:
-        t = read_telemetry(path).columns.get("t")
-    except (OSError, TelemetryFormatError):  # not created yet, or header not flushed yet
-        return -math.inf
-    return float(t[-1]) if t is not None and t.size else -math.inf
 
 
 def assert_finished_run(proc: CliProcess, run_dir: Path) -> dict[str, Any]:
@@ -179,7 +173,9 @@ def test_killing_the_link_aborts_the_run_and_keeps_the_telemetry(
 
     def engaged_for_a_while() -> bool:
         assert proc.poll() is None, ("launcher exited early", proc.stderr()[-2000:])
-        return all(last_row_t(tele / f"{role}.msgpack") >= ENGAGED_BEFORE_KILL_S for role in NODES)
+        return all(
+            last_row_time_s(tele / f"{role}.msgpack") >= ENGAGED_BEFORE_KILL_S for role in NODES
+        )
 
     # Rows reach the file once a second: killing only after several flushes lets the test
     # tell "the rows up to the kill survived" from "only the first flush survived".
