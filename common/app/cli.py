@@ -87,6 +87,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument(
+        "--netns",
+        action="store_true",
+        help="Linux as root: each process on a network host of its own (a network namespace "
+        "on a private bridged subnet), all torn down at the end",
+    )
     from zenoh_teleop.common.app.operator_cli import add_run_operator_arguments
 
     add_run_operator_arguments(run)
@@ -252,6 +258,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise ConfigError("--operator needs real time: drop --sim-time")
         args.overrides = [*args.overrides, "operator.profile=live"]
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
+    if args.netns:
+        from zenoh_teleop.common.system.netns import netns_available
+
+        if args.sim_time:
+            raise ConfigError("--netns needs real time (separate processes): drop --sim-time")
+        ok, why = netns_available()
+        if not ok:
+            raise ConfigError(f"--netns: {why}")
     out = args.out if args.out is not None else default_run_dir(scenario.name)
     with claim_run_dir(out, force=args.force):
         if is_press(scenario):  # one process whatever the runtime: no master, no link
@@ -279,6 +293,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 show_progress=not args.quiet,
                 plots=not args.no_plots,
                 foreground=run_foreground_operator(args),
+                netns=args.netns,
             )
     for warning in summary.get("warnings") or []:
         print(f"teleop: warning: {warning}", file=sys.stderr)

@@ -1,6 +1,7 @@
-"""``teleop run``: master, slave and link as separate OS processes over Zenoh on loopback.
+"""``teleop run``: master, slave and link as separate OS processes over Zenoh.
 
-The launcher picks free loopback ports and starts the three processes (``teleop master``,
+The launcher picks free loopback ports (with ``--netns``: one network host per process, see
+:mod:`common.system.netns`) and starts the three processes (``teleop master``,
 ``teleop slave``, ``teleop link``) in peer mode with explicit endpoints, a full mesh, no
 router and no multicast: master listens; slave listens and connects to master; link listens
 and connects to both; the launcher's own session connects to all three. It waits for their
@@ -26,13 +27,13 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
 import zenoh
 
-from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.config import ConfigError, Scenario
 from zenoh_teleop.common.record.progress import ProgressBar
 from zenoh_teleop.common.record.run_folder import prepare_run_dir, write_summary
 from zenoh_teleop.common.record.summary import build_summary
@@ -40,6 +41,7 @@ from zenoh_teleop.common.record.telemetry import TelemetryLog, read_telemetry
 from zenoh_teleop.common.runtime.realtime import status_key
 from zenoh_teleop.common.system.disk import DiskFull, is_disk_full, low_on_space
 from zenoh_teleop.common.system.lifetime import PARENT_ENV, StopSignals, interrupt_reason
+from zenoh_teleop.common.system.netns import NetnsError, NetnsTopology, entered
 from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
     NetConfig,
@@ -69,6 +71,8 @@ STARTUP_TIMEOUT_S = 60.0
 # teleop run --operator: (session, sid, stop Event) -> why it ended, run in the foreground
 Foreground = Callable[[zenoh.Session, str, threading.Event], str]
 STOP_TIMEOUT_S = 10.0
+CONSOLE_HOST = "console"  # --netns: the host of the launcher's own session
+NETNS_PORT = 7447  # --netns: every host has an address of its own, so one port serves all
 
 
 class RunAborted(RuntimeError):
@@ -105,13 +109,10 @@ class _Statuses:
 
 
 def _child_commands(
-    config_path: Path, out: Path, sid: str, ports: dict[str, int]
+    config_path: Path, out: Path, sid: str, endpoints: dict[str, str]
 ) -> dict[str, list[str]]:
-    """The command of every process in ``ports`` (each listens on its own port)."""
-
-    def ep(role: str) -> str:
-        return f"tcp/127.0.0.1:{ports[role]}"
-
+    """The command of every process in ``endpoints`` (each listens on its own endpoint)."""
+    ep = endpoints.__getitem__
     base = teleop_command()
     common_args = [str(config_path), "--sid", sid, "--out", str(out)]
     commands = {
@@ -129,7 +130,7 @@ def _child_commands(
             ep("slave"),
         ],
     }
-    if "human" in ports:
+    if "human" in endpoints:
         commands["human"] = [
             *base, "human", *common_args, "--listen", ep("human"), "--connect", ep("slave")
         ]  # fmt: skip
@@ -201,14 +202,37 @@ def _status_line(statuses: dict[str, dict[str, Any]]) -> str:
     return "  ".join(parts)
 
 
+def _same_host(_role: str, argv: list[str]) -> list[str]:
+    return argv
+
+
+@contextlib.contextmanager
+def _netns_topology(hosts: tuple[str, ...]) -> Iterator[NetnsTopology]:
+    """The hosts of ``teleop run --netns``; a failure to build them is a ConfigError (exit 2)."""
+    topology = NetnsTopology(hosts)
+    try:
+        topology.__enter__()
+    except NetnsError as exc:
+        raise ConfigError(f"--netns: cannot build the network hosts: {exc}") from None
+    try:
+        yield topology
+    finally:
+        topology.close()
+
+
 def run_distributed(
     scenario: Scenario,
     out: Path,
     show_progress: bool = True,
     plots: bool = True,
     foreground: Foreground | None = None,
+    netns: bool = False,
 ) -> dict[str, Any]:
     """Run a scenario in real time as three processes; returns the merged summary.
+
+    ``netns`` (``teleop run --netns``, Linux as root): each process on a network host of its
+    own (:class:`~common.system.netns.NetnsTopology`), this launcher's session on one more
+    (``console``); every host listens on port :data:`NETNS_PORT` of its own address.
 
     ``foreground`` (``teleop run --operator``): run in this process's terminal instead of the
     progress line once every process is ready, until it returns (the operator quits) or a node
@@ -217,44 +241,56 @@ def run_distributed(
     (out / "logs").mkdir(exist_ok=True)
     sid = f"run{secrets.token_hex(4)}"
     roles = roles_of(scenario)
-    ports = {role: free_tcp_port() for role in roles}
-    commands = _child_commands(out / "config.toml", out, sid, ports)
-    # what `teleop engage --run OUT` (or any other tool) needs to join the session
-    endpoints = {role: f"tcp/127.0.0.1:{port}" for role, port in ports.items()}
-    (out / "session.json").write_text(json.dumps({"sid": sid, "endpoints": endpoints}) + "\n")
     procs: dict[str, subprocess.Popen[bytes]] = {}
     exit_codes: dict[str, int | None] = {}
     aborted = ""
     show = show_progress and foreground is None
     bar = ProgressBar(f"{scenario.name} (real time)") if show else None
-    net = NetConfig(connect=tuple(f"tcp/127.0.0.1:{p}" for p in ports.values()))
-    session = open_session(net, scenario.link.m2s_delay_s + scenario.link.s2m_delay_s)
-    watch = LivelinessWatch(session, sid)
-    statuses = _Statuses(session, sid)
     stop_signals = StopSignals()
     try:
-        with stop_signals:
+        with stop_signals, contextlib.ExitStack() as hosts:
+            if netns:  # one network host per process, and one for this launcher's session
+                topology = hosts.enter_context(_netns_topology((*roles, CONSOLE_HOST)))
+                endpoints = {r: f"tcp/{topology.address(r)}:{NETNS_PORT}" for r in roles}
+                hosts.enter_context(entered(topology.netns(CONSOLE_HOST)))
+                wrap: Callable[[str, list[str]], list[str]] = topology.exec_args
+            else:
+                endpoints = {r: f"tcp/127.0.0.1:{free_tcp_port()}" for r in roles}
+                wrap = _same_host
+            commands = _child_commands(out / "config.toml", out, sid, endpoints)
+            # what `teleop engage --run OUT` (or any other tool) needs to join the session
+            session_info = {"sid": sid, "endpoints": endpoints}
+            (out / "session.json").write_text(json.dumps(session_info) + "\n")
+            net = NetConfig(connect=tuple(endpoints.values()))
+            session = hosts.enter_context(
+                open_session(net, scenario.link.m2s_delay_s + scenario.link.s2m_delay_s)
+            )
+            watch = LivelinessWatch(session, sid)
+            hosts.callback(watch.close)
+            statuses = _Statuses(session, sid)
+            hosts.callback(statuses.close)
+            hosts.callback(_stop, procs, roles)  # first out: children stop before the hosts go
             for role in roles:
                 with open(out / "logs" / f"{role}.log", "wb") as log:
-                    procs[role] = _start(commands[role], log)
-            if foreground is None:
-                aborted = _supervise(scenario, out, procs, watch, statuses, bar)
-            else:
-                from zenoh_teleop.common.app.foreground import run_foreground
+                    procs[role] = _start(wrap(role, commands[role]), log)
+            try:
+                if foreground is None:
+                    aborted = _supervise(scenario, out, procs, watch, statuses, bar)
+                else:
+                    from zenoh_teleop.common.app.foreground import run_foreground
 
-                aborted = run_foreground(
-                    foreground, session, sid, procs, watch, out, STARTUP_TIMEOUT_S
-                )
-    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP (lifetime.Terminated)
+                    aborted = run_foreground(
+                        foreground, session, sid, procs, watch, out, STARTUP_TIMEOUT_S
+                    )
+            except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP (lifetime.Terminated)
+                aborted = interrupt_reason(exc)
+    except KeyboardInterrupt as exc:  # before the children started
         aborted = interrupt_reason(exc)
     finally:
         _stop(procs, roles)
         exit_codes = {role: p.returncode for role, p in procs.items()}
         if bar is not None:
             bar.close()
-        statuses.close()
-        watch.close()
-        session.close()
     try:
         summary = merge_summary(scenario, out, exit_codes, aborted)
         _write_summary_or_disk_full(out, summary, aborted)
