@@ -1,0 +1,354 @@
+"""The README's multi-host recipes, each process on a network host of its own (issue 16).
+
+Every host is a network namespace on a private bridged subnet (:mod:`common.system.netns`);
+the processes are the README's commands run with ``ip netns exec``. One module-scoped fixture
+starts all recipes at once, each in its own topology, and waits for them; the tests read
+their run folders:
+
+* ``direct``: two hosts, ``--direct`` (master listens on its address, slave connects);
+* ``router``: four hosts, ``teleop router`` with master, slave and ``teleop link`` as clients;
+* ``tls``/``mtls``: the same from ``teleop secure-setup --tls``/``--mtls`` for the router's
+  address, plus a fifth host whose client has the CA but no credentials: it cannot open and
+  gets nothing (the control: the same host with the observer's credentials hears the states);
+* ``netns``: ``teleop run --netns`` (master, slave, link and the launcher on four hosts).
+
+The runs are short (``RUN_S`` with 1 s stability windows, operator force zero), the shortest
+that gives a determined verdict: at 6 s they end ``undetermined`` (4 windows after a 2.4 s
+start-up are needed). The summary of a recipe's separate nodes is built as ``teleop run``
+builds its own (``launcher.merge_summary`` of the run folder they all write).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from zenoh_teleop.common.app.launcher import merge_summary, teleop_command
+from zenoh_teleop.common.config import load_scenario
+from zenoh_teleop.common.runtime.waiting import wait_until
+from zenoh_teleop.common.system.netns import NetnsTopology, list_netns, netns_available
+
+NETNS_OK, NETNS_WHY = netns_available()
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.timeout(240),
+    pytest.mark.skipif(not NETNS_OK, reason=NETNS_WHY),
+]
+
+RUN_S = 8.0
+SCENARIO = (
+    "paper-experiment",
+    "--set", "camera.mode=analytic",
+    "--set", "operator.profile=constant",
+    "--set", "operator.f_op=[0, 0, 0]",
+    "--set", "stability.window_s=1",
+    "--duration", str(RUN_S),
+)  # fmt: skip
+NO_DELAY = ("--set", "link.m2s_delay_s=0", "--set", "link.s2m_delay_s=0")
+DEADLINE_S = 180.0  # for the slowest recipe to finish on a loaded 2-core machine
+PORT = 7447
+
+INTRUDER = r"""
+import json, sys, threading
+from zenoh_teleop.common.transport.net import NetConfig, NetError, open_session
+
+def listen(config, seconds):
+    # keys heard within `seconds`, or until a master state arrives
+    try:
+        session = open_session(NetConfig(mode="client", config_file=config))
+    except NetError as exc:
+        return {"opened": False, "error": str(exc)[:200], "keys": []}
+    keys, heard = set(), threading.Event()
+    def on_sample(sample):
+        keys.add(str(sample.key_expr))
+        if str(sample.key_expr).endswith("/master/state"):
+            heard.set()
+    sub = session.declare_subscriber(f"teleop/{sys.argv[3]}/**", on_sample)
+    heard.wait(seconds)
+    sub.undeclare()
+    session.close()
+    return {"opened": True, "keys": sorted(keys)}
+
+observer = listen(sys.argv[2], 5.0)  # while the run goes on: the host reaches the router
+print(json.dumps({"observer": observer, "intruder": listen(sys.argv[1], 2.0)}))
+"""
+
+
+class HostRig:
+    """A topology and the processes started on its hosts (process groups killed on close)."""
+
+    def __init__(self, hosts: tuple[str, ...], folder: Path) -> None:
+        self.topology = NetnsTopology(hosts).__enter__()
+        self.folder = folder
+        folder.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def addr(self, host: str) -> str:
+        return self.topology.address(host)
+
+    def start(self, name: str, argv: list[str], host: str | None = None) -> None:
+        """``argv`` on ``host`` (None: this host), output in ``<folder>/<name>.out``."""
+        env = dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1")
+        args = argv if host is None else self.topology.exec_args(host, argv)
+        with open(self.folder / f"{name}.out", "wb") as out:
+            self.procs[name] = subprocess.Popen(
+                args,
+                cwd=self.folder,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env=env,
+            )
+
+    def teleop(self, name: str, host: str | None, *args: str) -> None:
+        self.start(name, [*teleop_command(), *args], host)
+
+    def output(self, name: str) -> str:
+        return (self.folder / f"{name}.out").read_text(errors="replace")
+
+    def done(self, *names: str) -> bool:
+        return all(self.procs[n].poll() is not None for n in names)
+
+    def stop(self, name: str, timeout_s: float = 20.0) -> int:
+        """SIGTERM ``name``'s group and wait; SIGKILL after ``timeout_s``."""
+        proc = self.procs[name]
+        if proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            return proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            return proc.wait()
+
+    def close(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        self.topology.close()
+
+
+@dataclass
+class Recipe:
+    """One recipe's hosts, the run folder its nodes share, and what it gave."""
+
+    name: str
+    rig: HostRig
+    out: Path
+    codes: dict[str, int | None]
+    summary: dict[str, Any]
+    intruder: dict[str, Any] | None = None
+
+
+def start_direct(rig: HostRig, sid: str) -> None:
+    run = [*SCENARIO, *NO_DELAY, "--sid", sid, "--out", "run", "--direct"]
+    rig.teleop("master", "master", "master", *run, "--listen", f"tcp/{rig.addr('master')}:{PORT}")
+    rig.teleop("slave", "slave", "slave", *run, "--connect", f"tcp/{rig.addr('master')}:{PORT}")
+
+
+def start_teleop_router(rig: HostRig, *args: str) -> None:
+    """``teleop router ARGS`` on the router host, once it listens (a client gives up at open)."""
+    rig.teleop("router", "router", "router", *args)
+
+    def listening() -> bool:
+        assert rig.procs["router"].poll() is None, rig.output("router")
+        return "listening on" in rig.output("router")
+
+    wait_until(listening, 30.0, "the router to listen")
+
+
+def start_router(rig: HostRig, sid: str) -> None:
+    router = f"tcp/{rig.addr('router')}:{PORT}"
+    start_teleop_router(rig, "--listen", f"tcp/0.0.0.0:{PORT}")
+    for role in ("master", "slave", "link"):
+        args = [*SCENARIO, "--sid", sid, "--out", "run", "--mode", "client", "--connect", router]
+        rig.teleop(role, role, role, *args)
+
+
+def printed_commands(rig: HostRig, sid: str, kind: str) -> dict[str, list[str]]:
+    """``teleop secure-setup --KIND`` for the router's address; its printed commands' arguments
+    by command (``router``, ``master``, ...)."""
+    argv = [*teleop_command(), "secure-setup", "--sid", sid, "--out", "secure"]
+    argv += ["--hosts", rig.addr("router"), f"--{kind}"]
+    result = subprocess.run(argv, cwd=rig.folder, capture_output=True, text=True, check=False)
+    assert result.returncode == 0, result.stderr
+    commands = {}
+    for line in result.stdout.splitlines():
+        if line.startswith("teleop "):
+            words = line.split()
+            commands[words[1]] = words[2:]
+    return commands
+
+
+def without_credentials(config: Path, out: Path, mtls: bool) -> Path:
+    """``config`` (the observer's) without user/password, and without its certificate."""
+    lines = [line for line in config.read_text().splitlines() if not line.startswith("//")]
+    data = json.loads("\n".join(lines))
+    del data["transport"]["auth"]
+    if mtls:
+        tls = data["transport"]["link"]["tls"]
+        for key in ("connect_certificate", "connect_private_key"):
+            del tls[key]
+    out.write_text(json.dumps(data))
+    return out
+
+
+def start_secured(rig: HostRig, sid: str, kind: str) -> None:
+    commands = printed_commands(rig, sid, kind)
+    start_teleop_router(rig, *commands["router"])
+    for role in ("master", "slave", "link"):
+        rig.teleop(role, role, role, *SCENARIO, *commands[role], "--out", "run")
+
+
+def start_intruder(rig: HostRig, kind: str, sid: str) -> None:
+    """The fifth host's client: the observer's credentials first, then none."""
+    secure = rig.folder / "secure"
+    bare = without_credentials(secure / "observer.json5", secure / "bare.json5", kind == "mtls")
+    argv = [sys.executable, "-P", "-c", INTRUDER, str(bare), str(secure / "observer.json5"), sid]
+    rig.start("intruder", argv, "intruder")
+
+
+def start_netns_run(rig: HostRig, _sid: str) -> None:
+    rig.teleop("run", None, "run", *SCENARIO, "--netns", "--quiet", "--no-plots", "--out", "run")
+
+
+def start_recipe(name: str, rig: HostRig, sid: str) -> None:
+    if name in ("tls", "mtls"):
+        start_secured(rig, sid, name)
+    else:
+        {"direct": start_direct, "router": start_router, "netns": start_netns_run}[name](rig, sid)
+
+
+HOSTS = {
+    "direct": ("master", "slave"),
+    "router": ("router", "master", "slave", "link"),
+    "tls": ("router", "master", "slave", "link", "intruder"),
+    "mtls": ("router", "master", "slave", "link", "intruder"),
+    "netns": ("unused",),  # teleop run --netns builds its own hosts
+}
+NODES = {"netns": ("run",)}  # the processes whose end is the recipe's end
+
+
+def sid_of(name: str) -> str:
+    return f"{name}x{os.getpid()}"
+
+
+def nodes_of(name: str) -> tuple[str, ...]:
+    return NODES.get(name, ("master", "slave"))
+
+
+def telemetry_started(out: Path) -> bool:
+    path = out / "telemetry" / "master.msgpack"
+    return path.exists() and path.stat().st_size > 4096
+
+
+def _overrides(args: tuple[str, ...]) -> list[str]:
+    return [args[i + 1] for i, a in enumerate(args) if a == "--set"]
+
+
+def finish(name: str, rig: HostRig) -> Recipe:
+    """Stop a finished recipe's helpers; its exit codes, summary and the intruder's report."""
+    codes: dict[str, int | None] = {n: rig.procs[n].returncode for n in nodes_of(name)}
+    for helper in ("link", "router"):
+        if helper in rig.procs:
+            codes[helper] = rig.stop(helper)
+    intruder = None
+    if "intruder" in rig.procs:
+        rig.procs["intruder"].wait(timeout=30)
+        intruder = json.loads(rig.output("intruder").strip().splitlines()[-1])
+    out = rig.folder / "run"
+    if name == "netns":
+        summary = json.loads((out / "summary.json").read_text())
+    else:
+        extra = NO_DELAY if name == "direct" else ()
+        scenario = load_scenario(SCENARIO[0], _overrides((*SCENARIO, *extra)), RUN_S)
+        summary = merge_summary(scenario, out, codes, "")
+    return Recipe(name, rig, out, codes, summary, intruder)
+
+
+@pytest.fixture(scope="module")
+def recipes(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Recipe]]:
+    """Every recipe started at once, each on its own hosts; all finished when this yields."""
+    root = tmp_path_factory.mktemp("hosts")
+    rigs: dict[str, HostRig] = {}
+    try:
+        for name, hosts in HOSTS.items():
+            rigs[name] = HostRig(hosts, root / name)
+            start_recipe(name, rigs[name], sid_of(name))
+
+        def finished() -> bool:
+            for name, rig in rigs.items():
+                waiting = name in ("tls", "mtls") and "intruder" not in rig.procs
+                if waiting and telemetry_started(rig.folder / "run"):
+                    start_intruder(rig, name, sid_of(name))
+            return all(rig.done(*nodes_of(n)) for n, rig in rigs.items())
+
+        wait_until(finished, DEADLINE_S, "every recipe's nodes to finish", poll_s=0.2)
+        yield {name: finish(name, rig) for name, rig in rigs.items()}
+    finally:
+        for rig in rigs.values():
+            rig.close()
+
+
+def _diagnose(recipe: Recipe) -> str:
+    names = [n for n in recipe.rig.procs if n != "intruder"]
+    return " | ".join(f"{n}: {recipe.rig.output(n)[-600:]}" for n in names)
+
+
+@pytest.mark.parametrize("name", ["direct", "router", "tls", "mtls", "netns"])
+def test_the_recipe_completes_stable(recipes: dict[str, Recipe], name: str) -> None:
+    recipe = recipes[name]
+    assert all(code == 0 for code in recipe.codes.values()), (recipe.codes, _diagnose(recipe))
+    assert recipe.summary["verdict"] == "stable", recipe.summary.get("verdict_reason")
+
+
+@pytest.mark.parametrize(
+    ("name", "m2s_ms", "s2m_ms"),
+    [("direct", 0.0, 0.0), ("router", 540.0, 880.0), ("tls", 540.0, 880.0),
+     ("mtls", 540.0, 880.0), ("netns", 540.0, 880.0)],
+)  # fmt: skip
+def test_the_measured_link_delays_are_the_scenarios(
+    recipes: dict[str, Recipe], name: str, m2s_ms: float, s2m_ms: float
+) -> None:
+    """Medians within 2 ms of the set delays (``--direct``: no link, the network's own)."""
+    link = recipes[name].summary["link"]
+    medians = (link["m2s"]["delay_ms"]["median"], link["s2m"]["delay_ms"]["median"])
+    print(f"{name}: delay medians m2s {medians[0]:.2f} ms, s2m {medians[1]:.2f} ms")
+    assert medians == (pytest.approx(m2s_ms, abs=2.0), pytest.approx(s2m_ms, abs=2.0))
+
+
+@pytest.mark.parametrize("name", ["tls", "mtls"])
+def test_a_fifth_host_without_credentials_gets_nothing(
+    recipes: dict[str, Recipe], name: str
+) -> None:
+    seen = recipes[name].intruder
+    assert seen is not None
+    assert not seen["intruder"]["opened"], seen["intruder"]
+    assert seen["intruder"]["keys"] == []
+    # the same host with the observer's credentials reaches the router and hears the session
+    assert any(key.endswith("/master/state") for key in seen["observer"]["keys"]), seen
+
+
+def test_teleop_run_netns_used_its_own_hosts_and_left_nothing(
+    recipes: dict[str, Recipe],
+) -> None:
+    """Its processes talked over the private subnet; after it, none of its namespaces remain."""
+    recipe = recipes["netns"]
+    session = json.loads((recipe.out / "session.json").read_text())
+    assert all(ep.startswith("tcp/10.231.0.") for ep in session["endpoints"].values()), session
+    tag = f"zt{recipe.rig.procs['run'].pid}x"
+    assert [ns for ns in list_netns() if ns.startswith(tag)] == []
