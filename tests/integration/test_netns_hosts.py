@@ -23,20 +23,30 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
 from zenoh_teleop.common.app.launcher import merge_summary, teleop_command
 from zenoh_teleop.common.config import load_scenario
+from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.runtime.waiting import wait_until
-from zenoh_teleop.common.system.netns import NetnsTopology, list_netns, netns_available
+from zenoh_teleop.common.system.netns import (
+    NetnsTopology,
+    list_netns,
+    netns_available,
+    remove_stale,
+)
+
+if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
+    from conftest import ProcessTable, TeleopCli
 
 NETNS_OK, NETNS_WHY = netns_available()
 pytestmark = [
@@ -251,6 +261,12 @@ def nodes_of(name: str) -> tuple[str, ...]:
     return NODES.get(name, ("master", "slave"))
 
 
+def cli_lines(text: str) -> list[str]:
+    """stderr lines without pybullet's import banner."""
+    banner = ("pybullet build time", "argv[0]=")
+    return [line for line in text.splitlines() if line.strip() and not line.startswith(banner)]
+
+
 def telemetry_started(out: Path) -> bool:
     path = out / "telemetry" / "master.msgpack"
     return path.exists() and path.stat().st_size > 4096
@@ -352,3 +368,63 @@ def test_teleop_run_netns_used_its_own_hosts_and_left_nothing(
     assert all(ep.startswith("tcp/10.231.0.") for ep in session["endpoints"].values()), session
     tag = f"zt{recipe.rig.procs['run'].pid}x"
     assert [ns for ns in list_netns() if ns.startswith(tag)] == []
+
+
+# ---- teleop run --netns: nothing left behind however it ends ------------------------------
+
+
+def test_teleop_run_netns_without_root_exits_2_with_one_line(teleop_cli: TeleopCli) -> None:
+    """As an unprivileged user (``setpriv`` to nobody) the probe fails before any run folder."""
+    if shutil.which("setpriv") is None:
+        pytest.skip("needs setpriv (util-linux) to drop root")
+    prefix = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+    out = teleop_cli.cwd / "run"
+    argv = [*prefix, *teleop_command(), "run", "--netns", "--out", str(out)]
+    result = subprocess.run(argv, cwd="/", capture_output=True, text=True, timeout=60)
+    lines = cli_lines(result.stderr)
+    assert result.returncode == ExitCode.BAD_INPUT, result.stderr
+    assert len(lines) == 1 and "--netns: network namespaces unavailable: not root" in lines[0]
+    assert not out.exists()
+
+
+def test_a_signalled_or_killed_netns_run_leaves_no_host_and_no_process(
+    teleop_cli: TeleopCli, proc_table: ProcessTable
+) -> None:
+    """SIGTERM: the launcher stops its children and deletes its hosts itself (exit 4). kill -9:
+    the children die with it (parent-death signal); its namespaces are then stale and the next
+    topology deletes them (:func:`remove_stale`)."""
+    runs = {
+        sig: teleop_cli.start(
+            "run", *SCENARIO[:-2], "--duration", "60", "--netns", "--quiet", "--no-plots",
+            "--out", f"run-{sig.name}",
+        )
+        for sig in (signal.SIGTERM, signal.SIGKILL)
+    }  # fmt: skip
+
+    def both_running() -> bool:
+        for proc in runs.values():
+            assert proc.poll() is None, proc.stderr()[-2000:]
+        return all(telemetry_started(teleop_cli.cwd / f"run-{s.name}") for s in runs)
+
+    wait_until(both_running, 120.0, "both runs' telemetry")
+    tags = {sig: f"zt{proc.pid}x" for sig, proc in runs.items()}
+    pids = {sig: proc_table.descendants(proc.pid) for sig, proc in runs.items()}
+    assert all(len(p) >= 3 for p in pids.values()), pids
+    assert all(any(ns.startswith(t) for ns in list_netns()) for t in tags.values())
+    for sig, proc in runs.items():
+        os.kill(proc.pid, sig)
+    assert runs[signal.SIGTERM].wait(60) == ExitCode.ABORTED
+    assert runs[signal.SIGKILL].wait(10) == -signal.SIGKILL
+    for sig in runs:
+        wait_until(
+            lambda s=sig: not any(proc_table.is_running(p) for p in pids[s]),
+            10.0,
+            f"the processes of the {sig.name} run to end",
+        )
+    assert [ns for ns in list_netns() if ns.startswith(tags[signal.SIGTERM])] == []
+    summary = json.loads((teleop_cli.cwd / "run-SIGTERM" / "summary.json").read_text())
+    assert summary["aborted"] == "stopped by SIGTERM"
+    stale = [ns for ns in list_netns() if ns.startswith(tags[signal.SIGKILL])]
+    assert len(stale) == 5  # switch, master, slave, link, console
+    assert set(stale) <= set(remove_stale())
+    assert [ns for ns in list_netns() if ns.startswith(tags[signal.SIGKILL])] == []
