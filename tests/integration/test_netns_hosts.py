@@ -21,22 +21,28 @@ builds its own (``launcher.merge_summary`` of the run folder they all write).
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
+import math
 import os
 import shutil
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import pytest
 
 from zenoh_teleop.common.app.launcher import merge_summary, teleop_command
+from zenoh_teleop.common.bilateral.safety import default_peer_timeout_s
 from zenoh_teleop.common.config import load_scenario
 from zenoh_teleop.common.config.errors import ExitCode
+from zenoh_teleop.common.record.telemetry import TelemetryFormatError, TelemetryLog, read_telemetry
 from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.common.system.netns import (
     NetnsTopology,
@@ -67,6 +73,9 @@ SCENARIO = (
 NO_DELAY = ("--set", "link.m2s_delay_s=0", "--set", "link.s2m_delay_s=0")
 DEADLINE_S = 180.0  # for the slowest recipe to finish on a loaded 2-core machine
 PORT = 7447
+MAX_SPEED_MPS = 1.0
+MAX_FORCE_N = 60.0
+SLAVE_MAX_FORCE_N = 3.0  # low enough to be reached re-engaging (as in test_faults.py)
 
 INTRUDER = r"""
 import json, sys, threading
@@ -428,3 +437,144 @@ def test_a_signalled_or_killed_netns_run_leaves_no_host_and_no_process(
     assert len(stale) == 5  # switch, master, slave, link, console
     assert set(stale) <= set(remove_stale())
     assert [ns for ns in list_netns() if ns.startswith(tags[signal.SIGKILL])] == []
+
+
+# ---- real network faults on the four-host router recipe ------------------------------------
+
+FAULT_OVERRIDES = (
+    "camera.mode=analytic",
+    f"safety.max_speed_mps={MAX_SPEED_MPS}",
+    f"safety.max_force_n={MAX_FORCE_N}",
+)
+FAULT_SCENARIO = load_scenario("paper-experiment", FAULT_OVERRIDES)
+# 10 periods + 0.5 x 0.88 s + 0.25 s = 0.71 s (the watchdog of both nodes)
+PEER_TIMEOUT_S = default_peer_timeout_s(
+    FAULT_SCENARIO.run.control_hz,
+    max(FAULT_SCENARIO.link.m2s_delay_s, FAULT_SCENARIO.link.s2m_delay_s),
+)
+DETECT_MARGIN_S = 0.25  # telemetry rows every 10 ms, 500 Hz loops waking late on 2 shared cores
+ENGAGED_S = 1.5  # engaged this long before a fault, and after it, before the next
+OUTAGE_S = 3.0
+RECOVERY_S = 40.0
+
+
+@dataclass
+class FaultWindow:
+    """A fault's wall times (s): it started, it ended, the next fault (or the run's end)."""
+
+    start: float
+    end: float
+    until: float = math.inf
+
+
+def engaged_since(log: TelemetryLog | None, seconds: float, after: float) -> bool:
+    """``log`` ends in ``seconds`` of ``engaged`` rows, counted from ``after`` at the earliest."""
+    if log is None or log.n_rows == 0 or "mode" not in log.columns:
+        return False
+    mode, wall = log.columns["mode"], log.columns["wall"]
+    not_engaged = np.flatnonzero(mode != "engaged")
+    first = int(not_engaged[-1]) + 1 if not_engaged.size else 0
+    return first < len(wall) and wall[-1] - max(float(wall[first]), after) >= seconds
+
+
+def node_log(out: Path, role: str) -> TelemetryLog | None:
+    try:
+        return read_telemetry(out / "telemetry" / f"{role}.msgpack")
+    except (OSError, TelemetryFormatError):
+        return None
+
+
+@pytest.fixture(scope="module")
+def faults(
+    tmp_path_factory: pytest.TempPathFactory, recipes: dict[str, Recipe]
+) -> Iterator[tuple[HostRig, dict[str, FaultWindow], dict[str, TelemetryLog]]]:
+    """One run through ``teleop router`` on four hosts, three faults in turn (after the
+    recipes: both at once would load the two cores beyond the delay accuracy)."""
+    rig = HostRig(("router", "master", "slave", "link"), tmp_path_factory.mktemp("faults"))
+    out = rig.folder / "run"
+    router = f"tcp/{rig.addr('router')}:{PORT}"
+    scenario = ["paper-experiment", *(a for o in FAULT_OVERRIDES for a in ("--set", o))]
+    windows: dict[str, FaultWindow] = {}
+    try:
+        start_teleop_router(rig, "--listen", f"tcp/0.0.0.0:{PORT}")
+        for role in ("master", "slave", "link"):
+            args = [*scenario, "--duration", "300", "--sid", "faults", "--out", "run"]
+            if role == "slave":
+                args += ["--set", f"safety.max_force_n={SLAVE_MAX_FORCE_N}"]
+            rig.teleop(role, role, role, *args, "--mode", "client", "--connect", router)
+
+        def wait_engaged(after: float) -> None:
+            def both() -> bool:
+                for role in ("master", "slave", "link"):
+                    assert rig.procs[role].poll() is None, (role, rig.output(role)[-2000:])
+                return all(
+                    engaged_since(node_log(out, r), ENGAGED_S, after) for r in ("master", "slave")
+                )
+
+            wait_until(both, RECOVERY_S, f"master and slave engaged for {ENGAGED_S} s")
+
+        wait_engaged(-math.inf)
+        for name, host in (("slave_link_down", "slave"), ("link_host_down", "link")):
+            t0 = time.time()
+            rig.topology.set_link(host, up=False)
+            time.sleep(OUTAGE_S)  # the outage's length itself
+            rig.topology.set_link(host, up=True)
+            windows[name] = FaultWindow(t0, time.time())
+            wait_engaged(windows[name].end)
+        t0 = time.time()
+        rig.procs["router"].kill()
+        rig.procs["router"].wait(10)
+        start_teleop_router(rig, "--listen", f"tcp/0.0.0.0:{PORT}")
+        windows["router_restart"] = FaultWindow(t0, time.time())
+        wait_engaged(windows["router_restart"].end)
+        ordered = sorted(windows.values(), key=lambda w: w.start)
+        for w, nxt in itertools.pairwise(ordered):
+            w.until = nxt.start
+        codes = {role: rig.stop(role) for role in ("slave", "master", "link")}
+        assert codes == {"slave": 0, "master": 0, "link": 0}, codes
+        logs = {r: node_log(out, r) for r in ("master", "slave")}
+        assert all(log is not None for log in logs.values())
+        yield rig, windows, {r: log for r, log in logs.items() if log is not None}
+    finally:
+        rig.close()
+
+
+def transitions(log: TelemetryLog, after: float, until: float) -> list[tuple[str, float]]:
+    """(mode, wall time) of each change of mode in ``(after, until)``."""
+    mode, wall = log.columns["mode"], log.columns["wall"]
+    changes = np.flatnonzero(mode[1:] != mode[:-1]) + 1
+    return [(str(mode[i]), float(wall[i])) for i in changes if after < wall[i] < until]
+
+
+@pytest.mark.parametrize("name", ["slave_link_down", "link_host_down", "router_restart"])
+def test_a_network_fault_holds_within_the_watchdog_and_reengages_within_the_limits(
+    faults: tuple[HostRig, dict[str, FaultWindow], dict[str, TelemetryLog]], name: str
+) -> None:
+    _rig, windows, logs = faults
+    w = windows[name]
+    slave = logs["slave"]
+    mode, wall = slave.columns["mode"], slave.columns["wall"]
+    in_window = (wall > w.start) & (wall < w.until)
+    hold = in_window & (mode == "hold")
+    assert hold.any(), transitions(slave, w.start, w.until)
+    t_hold = float(wall[np.flatnonzero(hold)[0]])
+    after = transitions(slave, w.start, w.until)
+    t_engaged = next(t for m, t in after if m == "engaged" and t >= w.end - 0.05)
+    speed = np.linalg.norm(np.asarray(slave.columns["v"], dtype=float), axis=1)
+    f_ctrl = np.linalg.norm(np.asarray(slave.columns["f_ctrl"], dtype=float), axis=1)
+    reengaging = in_window & (wall >= w.end) & (wall <= t_engaged + 1.0)
+    figures = {
+        "outage_s": round(w.end - w.start, 2),
+        "hold_after_ms": round(1e3 * (t_hold - w.start)),
+        "bound_ms": round(1e3 * PEER_TIMEOUT_S),
+        "engaged_after_end_s": round(t_engaged - w.end, 2),
+        "max_speed_in_hold_mps": round(float(speed[hold].max()), 3),
+        "reengaging_max_f_ctrl_n": round(float(f_ctrl[reengaging].max()), 2),
+        "modes": [(m, round(t - w.start, 2)) for m, t in after],
+    }
+    print(f"\n[{name}] {json.dumps(figures)}")
+    assert t_hold - w.start <= PEER_TIMEOUT_S + DETECT_MARGIN_S, figures
+    assert float(speed[hold].max()) <= MAX_SPEED_MPS + 0.05, figures
+    assert float(f_ctrl[in_window].max()) <= SLAVE_MAX_FORCE_N * (1 + 1e-9), figures
+    master_f = np.linalg.norm(np.asarray(logs["master"].columns["f_ctrl"], dtype=float), axis=1)
+    assert float(master_f.max()) <= MAX_FORCE_N * (1 + 1e-9)
