@@ -400,12 +400,17 @@ def merge_summary(
     link_summary: dict[str, Any] = {}
     for direction, receiver, sender in (("m2s", "slave", "master"), ("s2m", "master", "slave")):
         counters = reports["link"].get(direction, {}).get("counters", {})
+        corrected = reports[receiver].get("peer_delay_corrected_ms")
+        raw = reports[receiver].get("peer_delay_ms", {})
         link_summary[direction] = {
             "sent": reports[sender].get("counters", {}).get("sent"),
             "delivered": counters.get("delivered"),
             "dropped": reports["link"].get(direction, {}).get("dropped"),
             "received": reports[receiver].get("counters", {}).get("received"),
-            "delay_ms": reports[receiver].get("peer_delay_ms", {}),
+            # corrected by the receiver's estimate of the sender's clock offset, where it had one
+            "delay_ms": corrected or raw,
+            "offset_corrected": bool(corrected),
+            "delay_ms_raw": raw,
             "relay_timing_error_ms": reports["link"].get(direction, {}).get("timing_error_ms"),
         }
     loop = {r: reports[r].get("loop", {}) for r in ("master", "slave")}
@@ -419,6 +424,8 @@ def merge_summary(
             {w for r in ("master", "slave") for w in reports[r].get("warnings", [])}
         ),
         "link_losses": {r: reports[r].get("link_losses") for r in ("master", "slave")},
+        # each node's estimate of its peer's clock minus its own (ms), NTP-style over Zenoh
+        "clock_offset": {r: reports[r].get("clock") for r in ("master", "slave")},
         "sid": reports["master"].get("sid"),
     }
     master_log, slave_log = logs["master"], logs["slave"]

@@ -103,6 +103,9 @@ class CouplingEndpoint:
         self.peer: StateMessage | None = None
         self.peer_received_wall_s = math.nan
         self.peer_alive = True  # the real-time runtime clears it when the peer's token goes
+        # the peer's wall clock minus ours (s), for the age of its states: the real-time
+        # runtime sets its estimate across hosts (common.transport.clock_sync); 0 on one host
+        self.peer_clock_offset_s = 0.0
         # which process start this is, in every message; the real-time runtime sets a random
         # one per process (see zenoh_teleop.common.bilateral.messages), simulated time keeps 1
         self.incarnation = 1
@@ -120,7 +123,7 @@ class CouplingEndpoint:
         msg = self.decoder.decode(payload, recv_wall_s)
         if msg is None:
             return None
-        if recv_wall_s - msg.t > self.max_age_s:
+        if recv_wall_s - msg.t + self.peer_clock_offset_s > self.max_age_s:
             self.counters.stale_backlog += 1
             return None
         self.counters.received += 1

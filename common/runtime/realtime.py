@@ -13,7 +13,9 @@ With link emulation (the default of ``teleop run``) a node subscribes to
 subscribes to the peer's own ``teleop/<sid>/<peer>/state``.
 
 Every message carries the sender's wall time (``time.time()``), so the one-way delay of each
-accepted message is measured at the receiver (same host, or hosts synchronised by NTP/PTP).
+accepted message is measured at the receiver. Across hosts whose clocks differ, each node
+also estimates the peer's clock offset (:mod:`common.transport.clock_sync`, a background
+thread) and reports the delays corrected by it beside the raw ones.
 Twice a second a node publishes a small JSON status on ``teleop/<sid>/status/<role>`` for the
 launcher's progress line.
 
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import math
 import signal
 import sys
 import threading
@@ -42,10 +45,12 @@ from typing import Any
 from zenoh_teleop.common.bilateral.messages import Role, new_incarnation, peer_of
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.config.errors import ExitCode
+from zenoh_teleop.common.math.clock_offset import corrected_delay_s
 from zenoh_teleop.common.math.reservoir import Reservoir
 from zenoh_teleop.common.node.base import EndpointNode
 from zenoh_teleop.common.record.telemetry import TelemetryWriter
 from zenoh_teleop.common.runtime.rate import RateLoop
+from zenoh_teleop.common.transport.clock_sync import ClockServer, ClockSync, clock_offset_from_env
 from zenoh_teleop.common.transport.commands import RateLimitedLog, decode_command
 from zenoh_teleop.common.transport.net import (
     LivelinessWatch,
@@ -119,6 +124,13 @@ def _delay_stats_ms(delays_s: Reservoir) -> dict[str, float]:
     return delays_s.stats(scale=1e3)
 
 
+def wall_clock(offset_s: float) -> Callable[[], float]:
+    """``time.time`` shifted by ``offset_s`` (s): a node's wall clock (0 but in tests)."""
+    if offset_s == 0.0:
+        return time.time
+    return lambda: time.time() + offset_s
+
+
 def run_node_process(
     scenario: Scenario, opts: NodeProcessOptions, build: NodeBuilder, stop: StopFlag
 ) -> int:
@@ -131,6 +143,7 @@ def run_node_process(
     peer_role = peer_of(role)
     tune_for_real_time()
     round_trip = scenario.link.m2s_delay_s + scenario.link.s2m_delay_s
+    wall = wall_clock(clock_offset_from_env())
     report: dict[str, Any] = {"role": role, "sid": sid, "exit": "starting"}
     writer = TelemetryWriter(
         opts.out_dir / "telemetry" / f"{role}.msgpack",
@@ -148,17 +161,21 @@ def run_node_process(
             io = _NodeIo(
                 publisher=declare_state_publisher(session, state_key(sid, role)),
                 status_pub=session.declare_publisher(status_key(sid, role)),
-                mailbox=stack.enter_context(Mailbox(session, peer_key, clock=time.time)),
+                mailbox=stack.enter_context(Mailbox(session, peer_key, clock=wall)),
                 commands=stack.enter_context(Mailbox(session, command_key(sid, role), 16)),
                 watch=stack.enter_context(LivelinessWatch(session, sid)),
                 writer=writer,
+                wall=wall,
             )
+            stack.callback(ClockServer(session, sid, role, wall).close)
+            io.clock = ClockSync(session, sid, peer_role, wall)
+            stack.callback(io.clock.close)
             token = declare_alive(session, sid, role, incarnation)
             stack.callback(token.undeclare)
             needed: set[str] = {peer_role, "link"} if opts.via_link else {peer_role}
             if role == "slave" and scenario.human.source != "none":
                 needed.add("human")  # the arm must know where the human is before it moves
-            writer.event("waiting", wall=time.time(), needed=sorted(needed))
+            writer.event("waiting", wall=wall(), needed=sorted(needed))
             if not _wait_for_roles(io.watch, needed, opts.peer_wait_s, stop):
                 if stop.is_set():
                     report["exit"] = f"stopped by {stop.signal_name or 'request'} before engaging"
@@ -169,20 +186,20 @@ def run_node_process(
                 )
                 return ExitCode.NO_PEER
             io.mailbox.drain()  # anything that arrived before engagement is stale
-            node = build(role, scenario, sid, time.time, writer.write)
+            node = build(role, scenario, sid, wall, writer.write)
             node.incarnation = incarnation
             stack.callback(node.close)
             for name, handler in node.side_inputs().items():
-                box = stack.enter_context(Mailbox(session, f"teleop/{sid}/{name}", 64, time.time))
+                box = stack.enter_context(Mailbox(session, f"teleop/{sid}/{name}", 64, wall))
                 io.side_inputs.append((box, handler))
             for name, produce in node.side_outputs().items():
                 pub = declare_state_publisher(session, f"teleop/{sid}/{name}")
                 io.side_outputs.append((pub, produce))
-            writer.event("engaged", wall=time.time(), t=0.0, incarnation=incarnation)
+            writer.event("engaged", wall=wall(), t=0.0, incarnation=incarnation)
             record.io = io
             status, reason = _loop(scenario, node, io, stop, opts, record)
             report["exit"] = reason
-            writer.event("finished", wall=time.time(), t=node.t_s, reason=reason)
+            writer.event("finished", wall=wall(), t=node.t_s, reason=reason)
             return status
     except Exception as exc:
         report["exit"] = f"error: {type(exc).__name__}: {exc}"
@@ -221,6 +238,8 @@ class _NodeIo:
     commands: Mailbox
     watch: LivelinessWatch
     writer: TelemetryWriter
+    wall: Callable[[], float] = time.time
+    clock: ClockSync | None = None
     rejection_log: RateLimitedLog = field(default_factory=lambda: RateLimitedLog("messages"))
     command_log: RateLimitedLog = field(default_factory=lambda: RateLimitedLog("commands"))
     bad_commands: dict[str, int] = field(default_factory=dict)
@@ -254,9 +273,7 @@ def _handle_commands(node: EndpointNode, io: _NodeIo) -> None:
                 print(f"teleop {node.role}: {line}", file=sys.stderr, flush=True)
             continue
         io.engage_requests += 1
-        io.writer.event(
-            "command", wall=time.time(), t=node.t_s, cmd=name, mode=node.supervisor.mode
-        )
+        io.writer.event("command", wall=io.wall(), t=node.t_s, cmd=name, mode=node.supervisor.mode)
         node.supervisor.request_engage()
 
 
@@ -280,6 +297,7 @@ def _loop(
     duration = scenario.run.duration_s
     rate = record.rate = RateLoop(node.dt_s)
     delays = record.delays_s  # bounded whatever the duration
+    offset_s = math.nan  # the peer's clock minus ours, refreshed with the status
     status_period = 1.0 / opts.status_hz
     next_status = next_liveliness = time.monotonic()
     _follow_peer(node, io.watch)
@@ -299,7 +317,10 @@ def _loop(
         for payload, received_wall in io.mailbox.drain():
             msg = node.deliver(payload, received_wall)
             if msg is not None:
-                delays.add(received_wall - msg.t)
+                measured = received_wall - msg.t
+                delays.add(measured)
+                if not math.isnan(offset_s):  # an estimate exists
+                    record.corrected_delays_s.add(corrected_delay_s(measured, offset_s))
         io.publisher.put(node.tick())
         for pub, produce in io.side_outputs:
             extra_payload = produce()
@@ -314,7 +335,21 @@ def _loop(
         if now >= next_status:
             next_status = now + status_period
             io.status_pub.put(json.dumps(_status(node, delays)).encode())
+            offset_s = _log_clock(node, io, offset_s)
+            if not math.isnan(offset_s):
+                node.endpoint.peer_clock_offset_s = offset_s
         rate.wait()
+
+
+def _log_clock(node: EndpointNode, io: _NodeIo, offset_s: float) -> float:
+    """A telemetry event with the clock offset estimate; returns its offset (s), or the last."""
+    est = io.clock.estimate() if io.clock is not None else None
+    if est is None:
+        return offset_s
+    io.writer.event(
+        "clock", wall=io.wall(), t=node.t_s, offset_s=est.offset_s, uncertainty_s=est.uncertainty_s
+    )
+    return est.offset_s
 
 
 def _status(node: EndpointNode, delays: Reservoir) -> dict[str, Any]:
@@ -359,9 +394,15 @@ class LoopRecord:
     rate: RateLoop | None = None
     io: _NodeIo | None = None
     delays_s: Reservoir = field(default_factory=Reservoir)  # peer delay per accepted message (s)
+    # the same, corrected by the clock offset estimate once there is one (s)
+    corrected_delays_s: Reservoir = field(default_factory=Reservoir)
 
     def report(self) -> dict[str, Any]:
         out: dict[str, Any] = {"peer_delay_ms": _delay_stats_ms(self.delays_s)}
+        if self.corrected_delays_s:
+            out["peer_delay_corrected_ms"] = _delay_stats_ms(self.corrected_delays_s)
+        if self.io is not None and self.io.clock is not None:
+            out["clock"] = self.io.clock.report()
         if self.io is not None:
             out["engage_requests"] = self.io.engage_requests
             out["bad_commands"] = self.io.bad_commands

@@ -222,6 +222,7 @@ def identity_grants(sid: str, identity: str) -> tuple[Grant, ...]:
         peer = NODE_PEERS[identity]
         peer_keys: tuple[str, ...] = (f"{p}/net/{peer}/**", f"{p}/{peer}/**")  # link or --direct
         own_commands = f"{p}/cmd/{identity}"
+        own_clock, peer_clock = f"{p}/clock/{identity}", f"{p}/clock/{peer}"
         publish: tuple[str, ...] = (f"{p}/{identity}/**", f"{p}/status/{identity}")
         if identity in COMMANDERS:
             publish = (*publish, f"{p}/cmd/**")
@@ -236,6 +237,12 @@ def identity_grants(sid: str, identity: str) -> tuple[Grant, ...]:
             Grant("token", ("liveliness_token",), ("ingress",), (f"{p}/alive/{identity}/*",)),
             Grant("watch", ("declare_liveliness_subscriber",), ("ingress",), (f"{p}/alive/*/*",)),
             Grant("see-tokens", ("liveliness_token",), ("egress",), (f"{p}/alive/*/*",)),
+            # clock offset exchange (common.transport.clock_sync): answer on its own key,
+            # ask the peer's
+            Grant("clock-serve", ("declare_queryable", "reply"), ("ingress",), (own_clock,)),
+            Grant("clock-asked", ("query",), ("egress",), (own_clock,)),
+            Grant("clock-ask", ("query",), ("ingress",), (peer_clock,)),
+            Grant("clock-answer", ("declare_queryable", "reply"), ("egress",), (peer_clock,)),
         )
     if identity == "link":
         states = (f"{p}/master/state", f"{p}/slave/state")

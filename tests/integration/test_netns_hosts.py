@@ -50,6 +50,7 @@ from zenoh_teleop.common.system.netns import (
     netns_available,
     remove_stale,
 )
+from zenoh_teleop.common.transport.clock_sync import CLOCK_OFFSET_ENV
 
 if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
     from conftest import ProcessTable, TeleopCli
@@ -73,6 +74,8 @@ SCENARIO = (
 NO_DELAY = ("--set", "link.m2s_delay_s=0", "--set", "link.s2m_delay_s=0")
 DEADLINE_S = 180.0  # for the slowest recipe to finish on a loaded 2-core machine
 PORT = 7447
+# The router recipe's slave host runs this far ahead (test-only setting of the node's clock)
+SLAVE_CLOCK_OFFSET_S = 0.25
 MAX_SPEED_MPS = 1.0
 MAX_FORCE_N = 60.0
 SLAVE_MAX_FORCE_N = 3.0  # low enough to be reached re-engaging (as in test_faults.py)
@@ -115,9 +118,12 @@ class HostRig:
     def addr(self, host: str) -> str:
         return self.topology.address(host)
 
-    def start(self, name: str, argv: list[str], host: str | None = None) -> None:
-        """``argv`` on ``host`` (None: this host), output in ``<folder>/<name>.out``."""
-        env = dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1")
+    def start(
+        self, name: str, argv: list[str], host: str | None = None, env: dict[str, str] | None = None
+    ) -> None:
+        """``argv`` on ``host`` (None: this host) with ``env`` added, output in
+        ``<folder>/<name>.out``."""
+        env = dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", **(env or {}))
         args = argv if host is None else self.topology.exec_args(host, argv)
         with open(self.folder / f"{name}.out", "wb") as out:
             self.procs[name] = subprocess.Popen(
@@ -130,8 +136,10 @@ class HostRig:
                 env=env,
             )
 
-    def teleop(self, name: str, host: str | None, *args: str) -> None:
-        self.start(name, [*teleop_command(), *args], host)
+    def teleop(
+        self, name: str, host: str | None, *args: str, env: dict[str, str] | None = None
+    ) -> None:
+        self.start(name, [*teleop_command(), *args], host, env)
 
     def output(self, name: str) -> str:
         return (self.folder / f"{name}.out").read_text(errors="replace")
@@ -195,7 +203,8 @@ def start_router(rig: HostRig, sid: str) -> None:
     start_teleop_router(rig, "--listen", f"tcp/0.0.0.0:{PORT}")
     for role in ("master", "slave", "link"):
         args = [*SCENARIO, "--sid", sid, "--out", "run", "--mode", "client", "--connect", router]
-        rig.teleop(role, role, role, *args)
+        env = {CLOCK_OFFSET_ENV: str(SLAVE_CLOCK_OFFSET_S)} if role == "slave" else None
+        rig.teleop(role, role, role, *args, env=env)
 
 
 def printed_commands(rig: HostRig, sid: str, kind: str) -> dict[str, list[str]]:
@@ -260,6 +269,9 @@ HOSTS = {
     "netns": ("unused",),  # teleop run --netns builds its own hosts
 }
 NODES = {"netns": ("run",)}  # the processes whose end is the recipe's end
+# Five runs at once on two shared cores made the link late by more than 2 ms (s2m median
+# 883.2 ms at a load average of 6.7); in two waves each stays within it.
+WAVES = (("direct", "router", "netns"), ("tls", "mtls"))
 
 
 def sid_of(name: str) -> str:
@@ -307,23 +319,28 @@ def finish(name: str, rig: HostRig) -> Recipe:
 
 @pytest.fixture(scope="module")
 def recipes(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Recipe]]:
-    """Every recipe started at once, each on its own hosts; all finished when this yields."""
+    """The recipes in :data:`WAVES`, each wave's at once on their own hosts; all finished when
+    this yields."""
     root = tmp_path_factory.mktemp("hosts")
     rigs: dict[str, HostRig] = {}
+    results: dict[str, Recipe] = {}
     try:
-        for name, hosts in HOSTS.items():
-            rigs[name] = HostRig(hosts, root / name)
-            start_recipe(name, rigs[name], sid_of(name))
+        for wave in WAVES:
+            for name in wave:
+                rigs[name] = HostRig(HOSTS[name], root / name)
+                start_recipe(name, rigs[name], sid_of(name))
 
-        def finished() -> bool:
-            for name, rig in rigs.items():
-                waiting = name in ("tls", "mtls") and "intruder" not in rig.procs
-                if waiting and telemetry_started(rig.folder / "run"):
-                    start_intruder(rig, name, sid_of(name))
-            return all(rig.done(*nodes_of(n)) for n, rig in rigs.items())
+            def finished(wave: tuple[str, ...] = wave) -> bool:
+                for name in wave:
+                    rig = rigs[name]
+                    waiting = name in ("tls", "mtls") and "intruder" not in rig.procs
+                    if waiting and telemetry_started(rig.folder / "run"):
+                        start_intruder(rig, name, sid_of(name))
+                return all(rigs[n].done(*nodes_of(n)) for n in wave)
 
-        wait_until(finished, DEADLINE_S, "every recipe's nodes to finish", poll_s=0.2)
-        yield {name: finish(name, rig) for name, rig in rigs.items()}
+            wait_until(finished, DEADLINE_S, f"the nodes of {', '.join(wave)} to finish", 0.2)
+            results.update({name: finish(name, rigs[name]) for name in wave})
+        yield results
     finally:
         for rig in rigs.values():
             rig.close()
@@ -366,6 +383,30 @@ def test_a_fifth_host_without_credentials_gets_nothing(
     assert seen["intruder"]["keys"] == []
     # the same host with the observer's credentials reaches the router and hears the session
     assert any(key.endswith("/master/state") for key in seen["observer"]["keys"]), seen
+
+
+def test_a_clock_offset_between_hosts_is_measured_and_the_delays_corrected(
+    recipes: dict[str, Recipe],
+) -> None:
+    """The router recipe's slave clock runs 250 ms ahead: each node's estimate of its peer's
+    offset is within 1 ms of it, the raw delays are off by it, the corrected ones are not (the
+    delay test above checks them at 540/880 ms)."""
+    summary = recipes["router"].summary
+    offsets = {r: summary["clock_offset"][r]["offset_ms"] for r in ("master", "slave")}
+    uncertainty = {r: summary["clock_offset"][r]["uncertainty_ms"] for r in ("master", "slave")}
+    link = summary["link"]
+    raw = {d: link[d]["delay_ms_raw"]["median"] for d in ("m2s", "s2m")}
+    print(f"clock offsets (ms): {offsets} ± {uncertainty}; raw delay medians (ms): {raw}")
+    offset_ms = 1e3 * SLAVE_CLOCK_OFFSET_S
+    assert offsets["master"] == pytest.approx(offset_ms, abs=1.0)  # the slave's clock minus its
+    assert offsets["slave"] == pytest.approx(-offset_ms, abs=1.0)
+    assert link["m2s"]["offset_corrected"] and link["s2m"]["offset_corrected"]
+    assert raw["m2s"] == pytest.approx(540.0 + offset_ms, abs=3.0)
+    assert raw["s2m"] == pytest.approx(880.0 - offset_ms, abs=3.0)
+    for recipe in recipes.values():  # the others' clocks agree (one machine), secured too
+        if recipe.name != "router":
+            for role, report in recipe.summary["clock_offset"].items():
+                assert abs(report["offset_ms"]) < 1.0, (recipe.name, role, report)
 
 
 def test_teleop_run_netns_used_its_own_hosts_and_left_nothing(
