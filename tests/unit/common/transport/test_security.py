@@ -78,6 +78,13 @@ EXPECTED_ACL: dict[str, dict[tuple[str, str], set[str]]] = {
         ("liveliness_token", "ingress"): {f"{P}/alive/master/*"},
         ("declare_liveliness_subscriber", "ingress"): {f"{P}/alive/*/*"},
         ("liveliness_token", "egress"): {f"{P}/alive/*/*"},
+        # the clock offset exchange: answer on its own key, ask the peer's
+        ("declare_queryable", "ingress"): {f"{P}/clock/master"},
+        ("reply", "ingress"): {f"{P}/clock/master"},
+        ("query", "egress"): {f"{P}/clock/master"},
+        ("query", "ingress"): {f"{P}/clock/slave"},
+        ("declare_queryable", "egress"): {f"{P}/clock/slave"},
+        ("reply", "egress"): {f"{P}/clock/slave"},
     },
     "slave": {
         ("put", "ingress"): {f"{P}/slave/**", f"{P}/status/slave"},
@@ -91,6 +98,13 @@ EXPECTED_ACL: dict[str, dict[tuple[str, str], set[str]]] = {
         ("liveliness_token", "ingress"): {f"{P}/alive/slave/*"},
         ("declare_liveliness_subscriber", "ingress"): {f"{P}/alive/*/*"},
         ("liveliness_token", "egress"): {f"{P}/alive/*/*"},
+        # the clock offset exchange: answer on its own key, ask the peer's
+        ("declare_queryable", "ingress"): {f"{P}/clock/slave"},
+        ("reply", "ingress"): {f"{P}/clock/slave"},
+        ("query", "egress"): {f"{P}/clock/slave"},
+        ("query", "ingress"): {f"{P}/clock/master"},
+        ("declare_queryable", "egress"): {f"{P}/clock/master"},
+        ("reply", "egress"): {f"{P}/clock/master"},
     },
     "link": {
         ("declare_subscriber", "ingress"): {f"{P}/master/state", f"{P}/slave/state"},
