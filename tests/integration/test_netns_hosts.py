@@ -12,9 +12,9 @@ their run folders:
   gets nothing (the control: the same host with the observer's credentials hears the states);
 * ``netns``: ``teleop run --netns`` (master, slave, link and the launcher on four hosts).
 
-The runs are short (``RUN_S`` with 1 s stability windows, operator force zero), the shortest
-that gives a determined verdict: at 6 s they end ``undetermined`` (4 windows after a 2.4 s
-start-up are needed). The summary of a recipe's separate nodes is built as ``teleop run``
+The runs are short (``RUN_S`` with 1 s stability windows, operator force zero): the verdict
+needs 4 windows after the 2.4 s start-up, so 6 s ends ``undetermined``, 6.5 s is the shortest
+that decides (simulated time), and 8 s leaves the real-time runs a margin. The summary of a recipe's separate nodes is built as ``teleop run``
 builds its own (``launcher.merge_summary`` of the run folder they all write).
 """
 
