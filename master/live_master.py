@@ -88,6 +88,7 @@ class LiveMasterNode(TeleopNode):
             alpha=float(self.supervisor.alpha),
             op=self.live.state,
             d_s2m=d_s2m,
+            d_m2s=self.endpoint.peer_measured_delay_s(),
             gap=gap,
         )
 

@@ -75,7 +75,7 @@ class OperatorBackend(Protocol):
     def read(self, t_s: float) -> Reading: ...
 
     def render(
-        self, sent: Reading, feedback: OperatorFeedback | None, m2s_s: float | None = None
+        self, sent: Reading, feedback: OperatorFeedback | None
     ) -> None: ...
 
     def close(self) -> None: ...
@@ -167,11 +167,8 @@ def _fmt(v: Sequence[float]) -> str:
     return "[" + " ".join(f"{x:+7.2f}" for x in v) + "]"
 
 
-def status_lines(
-    sent: Reading, fb: OperatorFeedback | None, m2s_s: float | None = None
-) -> list[str]:
-    """The keyboard's status screen (also useful for any text front end); ``m2s_s``: the
-    master->slave delay the slave measured (s), from its status."""
+def status_lines(sent: Reading, fb: OperatorFeedback | None) -> list[str]:
+    """The keyboard's status screen (also useful for any text front end)."""
     lines = [
         "teleop operator (keyboard)  W/S up/down  arrows x/y  Q/E yaw  space zero  Esc/x quit",
         f"applied force  (N)   {_fmt(sent.f)}   torque (N m) {_fmt(sent.tau)}",
@@ -180,7 +177,7 @@ def status_lines(
         lines.append("felt force     (N)   (no feedback from the master yet)")
         return lines
     d = "n/a" if fb.d_s2m is None else f"{1e3 * fb.d_s2m:.0f} ms"
-    d_m2s = "n/a" if m2s_s is None else f"{1e3 * m2s_s:.0f} ms"
+    d_m2s = "n/a" if fb.d_m2s is None else f"{1e3 * fb.d_m2s:.0f} ms"
     gap = "n/a" if fb.gap is None else f"{1e3 * fb.gap:.1f} mm"
     lines += [
         f"felt force     (N)   {_fmt(fb.f)}   torque (N m) {_fmt(fb.tau)}",
@@ -234,7 +231,7 @@ class KeyboardBackend:
         return self.levels.reading()
 
     def render(
-        self, sent: Reading, feedback: OperatorFeedback | None, m2s_s: float | None = None
+        self, sent: Reading, feedback: OperatorFeedback | None
     ) -> None:
         import time
 
@@ -243,7 +240,7 @@ class KeyboardBackend:
             return
         self._next_render = now + 0.1  # 10 Hz is plenty for a human, and cheap
         text = "\x1b[H" + "".join(
-            line + "\x1b[K\r\n" for line in status_lines(sent, feedback, m2s_s)
+            line + "\x1b[K\r\n" for line in status_lines(sent, feedback)
         )
         self._out.write(text)
         self._out.flush()
@@ -358,7 +355,7 @@ class ReplayBackend:
         return self.recording.rows[self._i] if self._i >= 0 else Reading()
 
     def render(
-        self, sent: Reading, feedback: OperatorFeedback | None, m2s_s: float | None = None
+        self, sent: Reading, feedback: OperatorFeedback | None
     ) -> None:
         return None
 

@@ -101,7 +101,7 @@ class GamepadBackend:
         return Reading(f, (0.0, 0.0, self.max_nm * ax[2]))
 
     def render(
-        self, sent: Reading, feedback: OperatorFeedback | None, m2s_s: float | None = None
+        self, sent: Reading, feedback: OperatorFeedback | None
     ) -> None:
         return None  # a gamepad has no force display (rumble is not a force)
 
@@ -158,7 +158,7 @@ class SpaceMouseBackend:
         )
 
     def render(
-        self, sent: Reading, feedback: OperatorFeedback | None, m2s_s: float | None = None
+        self, sent: Reading, feedback: OperatorFeedback | None
     ) -> None:
         return None
 

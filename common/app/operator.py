@@ -3,8 +3,8 @@
 Every period (``--rate``, default 100 Hz) it reads the backend (``zenoh_teleop.master.
 operator_devices``), puts the wrench on ``teleop/<sid>/operator/input``
 (``common.bilateral.operator_wire``, master body frame, N and N m), optionally records it, and
-shows the backend the newest ``teleop/<sid>/operator/feedback`` of the master and the
-master->slave delay from the slave's status (``teleop/<sid>/status/slave``). It holds a
+shows the backend the newest ``teleop/<sid>/operator/feedback`` of the master (which carries
+the measured delays of both directions). It holds a
 liveliness token ``teleop/<sid>/alive/operator/<inc>``. It ends on the backend's quit (exit 0),
 SIGINT/SIGTERM (exit 0), or when ``stop`` is set, and writes nothing else: the master's
 telemetry keeps what it applied.
@@ -12,8 +12,6 @@ telemetry keeps what it applied.
 
 from __future__ import annotations
 
-import json
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,19 +43,7 @@ class OperatorStats:
     sent: int = 0
     feedback: int = 0
     last_feedback: OperatorFeedback | None = None
-    m2s_delay_s: float | None = None  # from the slave's status (its measured peer delay)
     reason: str = ""
-
-
-def _slave_delay_s(payload: bytes, previous: float | None) -> float | None:
-    """The m2s delay (s) in the slave's JSON status, else ``previous`` (never raises)."""
-    try:
-        ms = json.loads(payload)["peer_delay_ms"]
-        if isinstance(ms, int | float) and not isinstance(ms, bool) and math.isfinite(ms):
-            return float(ms) / 1e3
-    except (ValueError, KeyError, TypeError):
-        pass
-    return previous
 
 
 def run_operator(
@@ -76,8 +62,7 @@ def run_operator(
     publisher = declare_state_publisher(session, input_key(sid))
     token = declare_alive(session, sid, "operator", inc)
     recorder: Recorder | None = None
-    status = Mailbox(session, f"teleop/{sid}/status/slave", 4, time.time)
-    with status, Mailbox(session, feedback_key(sid), 4, time.time) as box:
+    with Mailbox(session, feedback_key(sid), 4, time.time) as box:
         backend.open()
         try:
             t0_mono, t0_wall = time.monotonic(), time.time()
@@ -102,9 +87,7 @@ def run_operator(
                     if fb is not None:
                         stats.feedback += 1
                         stats.last_feedback = fb
-                for payload, _ in status.drain():
-                    stats.m2s_delay_s = _slave_delay_s(payload, stats.m2s_delay_s)
-                backend.render(reading, stats.last_feedback, stats.m2s_delay_s)
+                backend.render(reading, stats.last_feedback)
                 rate.wait()
             else:
                 stats.reason = "stopped"

@@ -6,12 +6,13 @@ Both node kinds (the quadrotor of paper A in :mod:`common.node.teleop_node`, the
 couples them to the peer:
 
 * :meth:`CouplingEndpoint.deliver`: validate a received payload (``common.bilateral.messages``),
-keep the
-  newest peer state and hand it to the coupling laws;
+  keep the newest peer state and hand it to the coupling laws;
 * :meth:`CouplingEndpoint.control`: the supervised, limited control wrench of one period:
   ``α · coupling + (1 - α) · hold`` with α from the engaged/hold/align supervisor
-  (``zenoh_teleop.common.bilateral.safety``), then the force/torque/speed limits;
-* :meth:`CouplingEndpoint.message`: this side's encoded state for the period;
+  (``zenoh_teleop.common.bilateral.safety``), the coupling re-based on the peer's pose after a
+  loss (``zenoh_teleop.common.bilateral.rebase``), then the force/torque/speed limits;
+* :meth:`CouplingEndpoint.message`: this side's encoded state for the period, with the delay
+  it measured on the peer's states (extra field ``d_rx``);
 * :meth:`CouplingEndpoint.check_stability`: the divergence and energy-growth monitor.
 
 The runtimes set ``peer_alive`` (liveliness) and ``incarnation`` (process start); the node reads
@@ -29,6 +30,7 @@ import numpy as np
 from zenoh_teleop.common.bilateral.control import BilateralController, RobotState, damping_warnings
 from zenoh_teleop.common.bilateral.messages import StateDecoder, StateMessage, encode
 from zenoh_teleop.common.bilateral.models import Wrench
+from zenoh_teleop.common.bilateral.rebase import ReengageOffset
 from zenoh_teleop.common.bilateral.safety import CouplingSupervisor, Limits, default_peer_timeout_s
 from zenoh_teleop.common.bilateral.stability import StabilityMonitor, Verdict
 from zenoh_teleop.common.config import Scenario
@@ -41,6 +43,8 @@ class EndpointCounters:
     stale_backlog: int = 0  # valid states older than the link's expected delay, dropped
 
 
+# extra field of every state: the one-way delay the sender measured on its peer's states (s)
+DELAY_SEEN_BY_PEER_KEY = "d_rx"
 STALE_MARGIN_S = 0.25  # beyond the link's delay and jitter, a state this much older is stale
 
 
@@ -89,8 +93,10 @@ class CouplingEndpoint:
             rate_hz, max(link.m2s_delay_s, link.s2m_delay_s)
         )
         self.supervisor = CouplingSupervisor(
-            timeout, safety.fade_s, safety.ramp_s, safety.auto_reengage
+            timeout, safety.fade_s, safety.ramp_s, safety.auto_reengage, safety.reengage_dwell_s
         )
+        self._rebase_speeds = (safety.rebase_speed_mps, safety.rebase_angular_speed_radps)
+        self.rebase: ReengageOffset | None = None  # after a loss, until the gap is closed
         self.limits = Limits(
             safety.max_force_n,
             safety.max_torque_nm,
@@ -148,12 +154,22 @@ class CouplingEndpoint:
         out (momentum-neutral, see ``common.bilateral.safety``). Channel coordinates (N, N m).
         """
         previous = self.supervisor.mode
-        alpha = self.supervisor.update(
-            self._wall(), self.peer_received_wall_s, self.peer_alive, dt_s
-        )
-        if self.supervisor.mode == "hold" and previous != "hold":
+        now = self._wall()
+        alpha = self.supervisor.update(now, self.peer_received_wall_s, self.peer_alive, dt_s)
+        mode = self.supervisor.mode
+        if mode == "hold" and previous != "hold":
             self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
-        coupling = self.controller.wrench(own, dt_s)
+        elif mode == "align" and previous == "hold" and self.peer is not None:
+            self.rebase = ReengageOffset.at(
+                now,
+                own.p_co,
+                own.zeta_co,
+                self.peer.p,
+                self.peer.zeta,
+                self.supervisor.ramp_s,
+                *self._rebase_speeds,
+            )
+        coupling = self.controller.wrench(self._as_coupled(own, now), dt_s)
         hold_f, hold_tau = -self._hold_damping * own.v, -self._hold_damping * own.omega
         # the start-up ramp leaves the hold spring out: momentum-neutral (see
         # common.bilateral.safety)
@@ -167,6 +183,17 @@ class CouplingEndpoint:
         force, torque, self.limited = self.limits.apply(force, torque, own.v, own.omega)
         self.last_control = Wrench(force, torque)
         return self.last_control
+
+    def _as_coupled(self, own: RobotState, now_s: float) -> RobotState:
+        """Own state as the coupling laws see it: re-based after a loss (module rebase)."""
+        rebase = self.rebase
+        if rebase is None:
+            return own
+        if rebase.remaining(now_s) == 0.0:
+            self.rebase = None
+            return own
+        p, zeta = rebase.shifted(now_s, own.p_co, own.zeta_co)
+        return RobotState(p, zeta, own.v, own.omega)
 
     def message(self, t_s: float, own: RobotState, external: Wrench) -> bytes:
         """This side's encoded state for the period (``external``: what acts on the robot)."""
@@ -183,12 +210,32 @@ class CouplingEndpoint:
             f=external.force,
             tau=external.torque,
             mode=self.supervisor.mode,
-            extra=self.controller.outgoing(),
+            extra=self._outgoing_extra(),
             inc=self.incarnation,
         )
         self._seq += 1
         self.counters.sent += 1
         return encode(msg)
+
+    def incoming_delay_s(self) -> float:
+        """Measured one-way delay of the newest accepted peer state (s; NaN before one)."""
+        peer = self.peer
+        return math.nan if peer is None else self.peer_received_wall_s - peer.t
+
+    def _outgoing_extra(self) -> dict[str, float | tuple[float, ...]]:
+        """The coupling law's fields plus ``d_rx``: the delay this side measures on the
+        peer's states, so the peer (and the operator's feedback) knows both directions."""
+        extra: dict[str, float | tuple[float, ...]] = dict(self.controller.outgoing())
+        d_rx = self.incoming_delay_s()
+        if math.isfinite(d_rx):
+            extra[DELAY_SEEN_BY_PEER_KEY] = d_rx
+        return extra
+
+    def peer_measured_delay_s(self) -> float | None:
+        """The delay the peer measured on this side's states (s), from its newest state."""
+        peer = self.peer
+        value = None if peer is None else peer.extra.get(DELAY_SEEN_BY_PEER_KEY)
+        return value if isinstance(value, float) and math.isfinite(value) else None
 
     def check_stability(self, t_s: float, own: RobotState) -> None:
         """Feed the monitor: kinetic energy of this robot, its speed, the master-slave gap."""
@@ -214,9 +261,10 @@ class CouplingEndpoint:
             "tau_ctrl": self.last_control.torque.tolist(),
             "peer_p_co": peer.p.tolist() if peer is not None else nan3,
             "peer_zeta_co": peer.zeta.tolist() if peer is not None else nan3,
-            "peer_delay_s": (self.peer_received_wall_s - peer.t) if peer is not None else math.nan,
+            "peer_delay_s": self.incoming_delay_s(),
             "mode": self.supervisor.mode,
             "alpha": self.supervisor.alpha,
             **{f"energy_{ch}": e for ch, e in self.controller.port_energy_j().items()},
             "limited": int(self.limited),
+            "rebase": 0.0 if self.rebase is None else self.rebase.remaining(self._wall()),
         }

@@ -21,7 +21,8 @@ key         meaning                                                             
 ``tau``     [3] external torque on the sender's robot                                N m
 ``mode``    ``"engaged"`` | ``"hold"`` | ``"align"``
 ``x``       optional: map str -> float | list[float] (<= 16 entries, lists <= 16),
-            controller-specific fields such as wave variables
+            controller-specific fields such as wave variables (``pos.*``, ``att.*``)
+            and ``d_rx``: the one-way delay the sender measured on its peer's states (s)
 ==========  =======================================================================  ==========
 
 Frames follow :mod:`common.math.geometry` (``g_co`` maps object coordinates to camera coordinates,

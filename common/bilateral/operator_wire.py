@@ -46,6 +46,8 @@ key         meaning                                                          uni
 ``op``      operator input state: ``"no_input"`` | ``"live"`` | ``"fading"``
             | ``"deadman"``
 ``d_s2m``   measured slave->master delay of the newest slave state, or nil   s
+``d_m2s``   master->slave delay the slave measured (carried in its newest     s
+            state), or nil
 ``gap``     ``‖p_com - p_cos‖`` (master estimate vs newest slave state),      m
             or nil
 ==========  ===============================================================  ======
@@ -82,7 +84,7 @@ _SRC_RE: Final = re.compile(r"[A-Za-z0-9_-]{1,32}")
 _INPUT_KEYS: Final = frozenset({"v", "kind", "sid", "src", "inc", "seq", "t", "f", "tau"})
 _FEEDBACK_KEYS: Final = frozenset(
     {"v", "kind", "sid", "seq", "t", "ts", "f", "tau", "f_op", "tau_op", "mode", "alpha", "op"}
-    | {"d_s2m", "gap"}
+    | {"d_s2m", "d_m2s", "gap"}
 )
 
 Vec3 = tuple[float, float, float]
@@ -135,6 +137,7 @@ class OperatorFeedback:
     op: str
     d_s2m: float | None
     gap: float | None
+    d_m2s: float | None = None
 
 
 def _vec(values: Sequence[float]) -> list[float]:
@@ -176,6 +179,7 @@ def encode_feedback(fb: OperatorFeedback) -> bytes:
         "alpha": float(fb.alpha),
         "op": fb.op,
         "d_s2m": None if fb.d_s2m is None else float(fb.d_s2m),
+        "d_m2s": None if fb.d_m2s is None else float(fb.d_m2s),
         "gap": None if fb.gap is None else float(fb.gap),
     }
     return bytes(msgpack.packb(wire, use_bin_type=True))
@@ -321,7 +325,7 @@ def decode_feedback(payload: object, sid: str | None = None) -> OperatorFeedback
             return None
         vecs = [_vector3(data[k]) for k in ("f", "tau", "f_op", "tau_op")]
         scalars = [data[k] for k in ("t", "ts", "alpha")]
-        optional = [data[k] for k in ("d_s2m", "gap")]
+        optional = [data[k] for k in ("d_s2m", "gap", "d_m2s")]
         if (
             any(v is None or not all(map(math.isfinite, v)) for v in vecs)
             or not all(_is_num(x) and math.isfinite(x) for x in scalars)
@@ -346,6 +350,7 @@ def decode_feedback(payload: object, sid: str | None = None) -> OperatorFeedback
             op=data["op"],
             d_s2m=None if optional[0] is None else float(optional[0]),
             gap=None if optional[1] is None else float(optional[1]),
+            d_m2s=None if optional[2] is None else float(optional[2]),
         )
     except Exception:  # a driver's loop must not die on a bad sample
         return None

@@ -10,8 +10,11 @@ Modes (in every state message and telemetry row):
   peer died (liveliness token gone). α fades linearly to 0 over ``fade_s``; the node holds
   its pose with a spring-damper that fades in as (1 - α).
 * ``align``: fresh state is back (automatically, or on an explicit request when
-  ``auto_reengage`` is off). α ramps from 0 to 1 over ``ramp_s`` (no force jump), then
-  ``engaged``. Losing the peer again during ``align`` returns to ``hold`` from the current α.
+  ``auto_reengage`` is off) and has stayed fresh for ``reengage_dwell_s`` (hysteresis: a
+  link that flickers around the timeout does not flap hold -> align -> hold). α ramps from 0
+  to 1 over ``ramp_s`` (no force jump), then ``engaged``. Losing the peer again during
+  ``align`` returns to ``hold`` from the current α. After a loss the endpoint also re-bases
+  the coupling on the peer's current pose (:mod:`common.bilateral.rebase`).
 
 Start-up is momentum-neutral: before the first message the node is in ``align`` with α = 0
 and the hold controller acts (both robots start at rest, so it pushes nothing); once the
@@ -53,12 +56,19 @@ class CouplingSupervisor:
     """The engaged/hold/align state machine and the coupling gain α it implies."""
 
     def __init__(
-        self, peer_timeout_s: float, fade_s: float, ramp_s: float, auto_reengage: bool = True
+        self,
+        peer_timeout_s: float,
+        fade_s: float,
+        ramp_s: float,
+        auto_reengage: bool = True,
+        reengage_dwell_s: float = 0.0,
     ) -> None:
         self.peer_timeout_s = peer_timeout_s
         self.fade_s = fade_s
         self.ramp_s = ramp_s
         self.auto_reengage = auto_reengage
+        self.reengage_dwell_s = reengage_dwell_s
+        self._fresh_since_s = math.nan  # in hold: since when peer state has been fresh
         self.mode = "align"
         self.alpha = 0.0
         self.losses = 0
@@ -95,13 +105,19 @@ class CouplingSupervisor:
                 self._lose(t_s)
         elif self.mode == "hold":
             self.alpha = max(0.0, self.alpha - dt_s / self.fade_s)
-            if fresh and (self.auto_reengage or self._reengage_requested):
+            if not fresh:
+                self._fresh_since_s = math.nan
+            elif math.isnan(self._fresh_since_s):
+                self._fresh_since_s = t_s
+            settled = fresh and t_s - self._fresh_since_s >= self.reengage_dwell_s
+            if settled and (self.auto_reengage or self._reengage_requested):
                 self._reengage_requested = False
                 self._enter("align", t_s)
         return self.alpha
 
     def _lose(self, t_s: float) -> None:
         self.losses += 1
+        self._fresh_since_s = math.nan
         self._enter("hold", t_s)
 
     def _enter(self, mode: str, t_s: float) -> None:

@@ -474,6 +474,15 @@ class SafetyConfig(Section):
     auto_reengage: bool = field(
         default=True, metadata={"doc": "re-engage when fresh state returns (else on request)"}
     )
+    reengage_dwell_s: float = _num(
+        0.0, 10.0, "fresh peer state must last this long in hold before re-engaging (s)", 0.2
+    )
+    rebase_speed_mps: float = _num(
+        1e-3, 100.0, "after a loss, the coupling closes the gap at most this fast (m/s)", 0.25
+    )
+    rebase_angular_speed_radps: float = _num(
+        1e-3, 100.0, "after a loss, the attitude gap closes at most this fast (rad/s)", 0.5
+    )
     hold_stiffness: Vec3 = _num(
         0.0,
         1e6,

@@ -19,6 +19,7 @@ import contextlib
 import math
 import os
 import re
+import select
 import shutil
 import signal
 import subprocess
@@ -33,7 +34,7 @@ from zenoh_teleop.common.config import load_scenario
 from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.record.telemetry import TelemetryFormatError, read_telemetry
 from zenoh_teleop.common.runtime.waiting import wait_until
-from zenoh_teleop.master.operator_devices import load_recording
+from zenoh_teleop.master.operator_devices import KeyboardBackend, Recorder, load_recording
 
 # a short run finishes undetermined (too short to judge its stability): exit 5, not 0
 FINISHED = (ExitCode.OK, ExitCode.UNDETERMINED)
@@ -52,6 +53,50 @@ def _tmux(sock: str, *args: str) -> str:
 def _pane_pids(sock: str) -> list[int]:
     text = _tmux(sock, "list-panes", "-a", "-F", "#{pane_pid}")
     return [int(x) for x in text.split()]
+
+
+def replay_matches_recording(recording_path: Path, out: Path) -> np.ndarray:
+    """Replay a recording with ``--sim-time`` (``operator.profile=replay``) and check that the
+    master applied it at every telemetry row, sample and hold, aligned to the tick (the row's
+    time is the tick's); returns the applied operator forces (rows x 3, N)."""
+    recording = load_recording(recording_path)
+    duration = recording.times_s[-1]
+    replay = subprocess.run(
+        [
+            *teleop_command(),
+            "run",
+            "paper-experiment",
+            "--sim-time",
+            "--set",
+            "camera.mode=analytic",
+            "--set",
+            "operator.profile=replay",
+            "--set",
+            f"operator.replay_file='{recording_path}'",
+            "--duration",
+            f"{duration:.3f}",
+            "--out",
+            str(out),
+            "--no-plots",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=150,
+        check=False,
+    )
+    assert replay.returncode in FINISHED, replay.stderr[-2000:]
+    rlog = read_telemetry(out / "telemetry" / "master.msgpack")
+    t_rows = np.asarray(rlog.columns["t"], dtype=float)
+    f_rows = np.asarray(rlog.columns["f_ext"], dtype=float)
+    row_period_s = 1.0 / SCENARIO.run.telemetry_hz
+    assert t_rows[-1] >= duration - 2 * row_period_s, (t_rows[-1], duration)  # to the end
+    times = np.asarray(recording.times_s)
+    forces = np.asarray([r.f for r in recording.rows])
+    idx = np.searchsorted(times, t_rows + 1e-9, side="right") - 1
+    want = np.where((idx >= 0)[:, None], forces[np.maximum(idx, 0)], 0.0)
+    np.testing.assert_allclose(f_rows, want, rtol=0, atol=1e-12)
+    return f_rows
 
 
 @pytest.mark.integration
@@ -154,46 +199,65 @@ def test_keyboard_session_in_tmux(tmp_path: Path) -> None:
     assert {0.0, -3 * STEP_N} <= levels <= {0.0, -STEP_N, -2 * STEP_N, -3 * STEP_N}, levels
     # replay the recorded session in simulated time: the master applies the recording, sample
     # and hold, at every telemetry row (aligned to the tick: the row's time is the tick's)
-    duration = recording.times_s[-1]
-    replay = subprocess.run(
-        [
-            *teleop_command(),
-            "run",
-            "paper-experiment",
-            "--sim-time",
-            "--set",
-            "camera.mode=analytic",
-            "--set",
-            "operator.profile=replay",
-            "--set",
-            f"operator.replay_file='{tmp_path / 'rec.msgpack'}'",
-            "--duration",
-            f"{duration:.3f}",
-            "--out",
-            str(tmp_path / "replay"),
-            "--no-plots",
-            "--quiet",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=150,
-        check=False,
-    )
-    assert replay.returncode in FINISHED, replay.stderr[-2000:]
-    rlog = read_telemetry(tmp_path / "replay" / "telemetry" / "master.msgpack")
-    t_rows = np.asarray(rlog.columns["t"], dtype=float)
-    f_rows = np.asarray(rlog.columns["f_ext"], dtype=float)
-    times = np.asarray(recording.times_s)
-    forces = np.asarray([r.f for r in recording.rows])
-    idx = np.searchsorted(times, t_rows + 1e-9, side="right") - 1
-    want = np.where((idx >= 0)[:, None], forces[np.maximum(idx, 0)], 0.0)
-    np.testing.assert_allclose(f_rows, want, rtol=0, atol=1e-12)
+    f_rows = replay_matches_recording(tmp_path / "rec.msgpack", tmp_path / "replay")
     assert np.abs(f_rows[:, 2]).max() == 3 * STEP_N
     print(
         "figures:",
         {
             "slave_lag_s": round(lag, 3),
             "rows_recorded": len(recording.rows),
-            "replayed_rows": len(t_rows),
+            "replayed_rows": len(f_rows),
         },
     )
+
+
+# A 30 s keyboard session in keyboard time: (time s, keys typed) at a human's pace
+KEY_SCRIPT = (
+    (0.5, b"w"),
+    (2.0, b"w"),
+    (4.0, b"ww"),
+    (7.5, b"s"),
+    (9.0, b"\x1b[A"),  # arrow up: +x
+    (11.0, b"q"),
+    (13.5, b" "),
+    (15.0, b"s"),
+    (16.0, b"s"),
+    (19.0, b"\x1b[D\x1b[D"),  # arrow left twice
+    (22.0, b"e"),
+    (24.5, b"w"),
+    (27.0, b" "),
+)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(240)
+def test_a_30_s_keyboard_recording_replays_sample_for_sample(tmp_path: Path) -> None:
+    """The keyboard backend reads keys from a real pseudo-terminal and the recorder keeps its
+    readings at 100 Hz for 30 s (keyboard time stepped by the test, so the run is not 30 s of
+    wall clock); the replay applies that trace at every master tick."""
+    master_fd, slave_fd = os.openpty()
+    path = tmp_path / "rec30.msgpack"
+    with os.fdopen(slave_fd, "rb", buffering=0) as tty, open(os.devnull, "w") as screen:
+        backend = KeyboardBackend(stdin=tty, out=screen)
+        backend.open()
+        try:
+            rec = Recorder(path, backend.name, 0.0)
+            script = list(KEY_SCRIPT)
+            for k in range(3001):  # 0 .. 30 s at 100 Hz
+                t = 0.01 * k
+                typed = False
+                while script and script[0][0] <= t:
+                    os.write(master_fd, script.pop(0)[1])
+                    typed = True
+                if typed:  # the keys are read in this step, as a person's would be
+                    wait_until(lambda: bool(select.select([tty], [], [], 0)[0]), 2.0, "keys")
+                rec.add(t, backend.read(t))
+            rec.close()
+        finally:
+            backend.close()
+            os.close(master_fd)
+    recording = load_recording(path)
+    assert recording.times_s[-1] == pytest.approx(30.0)
+    assert len({r.f for r in recording.rows}) >= 6  # the keys changed the levels many times
+    f_rows = replay_matches_recording(path, tmp_path / "replay30")
+    assert len(f_rows) >= 30 * SCENARIO.run.telemetry_hz

@@ -246,6 +246,15 @@ def test_live_operator_push_feedback_deadman_and_flood(node_rig: RigFactory) -> 
     seqs = np.array([fb.seq for fb in fbs])
     walls = np.array([fb.t for fb in fbs])
     assert matched > 500, figures
+    # both directions' measured delays: the master's own and the slave's, relayed in its states
+    for name, nominal in (
+        ("d_m2s", SCENARIO.link.m2s_delay_s),
+        ("d_s2m", SCENARIO.link.s2m_delay_s),
+    ):
+        delays = [getattr(fb, name) for fb in fbs if getattr(fb, name) is not None]
+        figures[f"feedback_{name}_median_s"] = round(float(np.median(delays)), 4)
+        assert len(delays) > 0.5 * len(fbs), figures
+        assert abs(float(np.median(delays)) - nominal) < 0.03, figures
     assert np.all(np.diff(seqs) >= 1), "feedback out of order"
     # received per master tick, before the flood (the flood may crowd out some feedback)
     quiet = walls < t_flood

@@ -12,11 +12,17 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 
 from zenoh_teleop.common.app.run_simtime import run_simtime
 from zenoh_teleop.common.config import load_scenario
+
+if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
+    from conftest import RunCommand
+
+pytestmark = pytest.mark.slow
 
 AVOID_MARGIN_M = 0.025
 
@@ -44,16 +50,19 @@ def test_the_operator_feels_the_contact_force_through_the_delayed_link(tmp_path:
     assert abs(arm["surface_offset_err_mm"]) <= 0.5, arm
 
 
-@pytest.mark.timeout(300)
+# the README's figure table runs these two commands too (test_readme_figures): one run each
+AVOIDING = "teleop run arm-avoidance --sim-time"
+NOT_AVOIDING = "teleop run arm-avoidance --sim-time --set avoidance.enabled=false"
+
+
+@pytest.mark.timeout(900)  # two 40 s runs, shared with test_readme_figures
 def test_the_teleoperated_tool_avoids_the_human_and_would_hit_it_otherwise(
-    tmp_path: Path,
+    run_command: RunCommand,
 ) -> None:
     scenario = load_scenario("arm-avoidance")
     d_ref = scenario.avoidance.d_ref_m
-    avoided = summary_of(tmp_path, "arm-avoidance", duration_s=15.0)["arm"]
-    plain = summary_of(
-        tmp_path / "plain", "arm-avoidance", "avoidance.enabled=false", duration_s=15.0
-    )["arm"]
+    avoided = run_command(AVOIDING)[1]["arm"]
+    plain = run_command(NOT_AVOIDING)[1]["arm"]
     print(f"\narm-avoidance: with {json.dumps(avoided)}\nwithout {json.dumps(plain)}")
     assert avoided["min_human_distance_m"] >= d_ref - AVOID_MARGIN_M, avoided
     assert avoided["avoidance_active_frac"] > 0.0

@@ -9,15 +9,14 @@ with the printed value within one unit of its last printed digit.
 from __future__ import annotations
 
 import re
-import shlex
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
-from zenoh_teleop.common.app.cli import main as teleop
-from zenoh_teleop.common.record.run_folder import read_summary
+if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=importlib
+    from conftest import RunCommand
 
 ROOT = Path(__file__).resolve().parents[2]
 SECTION = "#### Figures checked by a test"
@@ -62,10 +61,8 @@ def test_the_table_has_the_figures_of_issue_17() -> None:
 
 
 @pytest.mark.parametrize("command", list(_commands()))
-def test_readme_figure_reproduces(command: str, tmp_path: Path) -> None:
-    argv = shlex.split(command)[1:]
-    status = teleop([*argv, "--quiet", "--no-plots", "--out", str(tmp_path / "run")])
-    summary = read_summary(tmp_path / "run")
+def test_readme_figure_reproduces(command: str, run_command: RunCommand) -> None:
+    status, summary = run_command(command)
     assert status == (0 if summary["stable"] else 1)
     for cmd, key, printed in readme_figures():
         if cmd == command:

@@ -96,8 +96,9 @@ def test_status_screen_shows_the_felt_force() -> None:
         "live",
         0.88,
         0.01,
+        d_m2s=0.541,
     )
-    text = "\n".join(status_lines(Reading((0, 0, 4.0)), fb, 0.541))
+    text = "\n".join(status_lines(Reading((0, 0, 4.0)), fb))
     assert "felt force" in text and "-3.50" in text
     assert "delay m->s 541 ms s->m 880 ms" in text
 

@@ -119,3 +119,80 @@ def test_start_up_ramp_leaves_the_slave_hold_spring_out() -> None:
     ramp = ep.control(moved, 0.002)
     assert ep.supervisor.start_up_ramp
     assert np.allclose(ramp.force, 0.0)  # zero gains, at rest: no spring pull
+
+
+def engage_then_lose(
+    slave: CouplingEndpoint, master: CouplingEndpoint, clock: list[float], own: RobotState
+) -> float:
+    """Engage the slave on a master at rest at ``own``, then cut the link until it holds;
+    returns the time of the last tick."""
+    dt = 1.0 / 500.0
+    k = 0
+    while slave.supervisor.mode != "engaged":
+        clock[0] = k * dt
+        slave.deliver(master.message(clock[0], own, Wrench(ZERO, ZERO)), clock[0])
+        slave.control(own, dt)
+        k += 1
+    while slave.supervisor.mode != "hold":
+        clock[0] = k * dt
+        slave.control(own, dt)
+        k += 1
+    return clock[0]
+
+
+def test_reengaging_after_a_loss_rebases_on_the_peer_and_closes_the_gap_slowly() -> None:
+    """The master moved 1.6 m while the link was down: the slave must not jump at it."""
+    master, slave, clock = pair()
+    own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
+    t = engage_then_lose(slave, master, clock, own)
+    moved = RobotState(np.array([0.0, 0.0, 1.4]), ZERO, ZERO, ZERO)  # the master, 1.6 m on
+    dt = 1.0 / 500.0
+    k_p = 30.0  # paper-contact's position gain (N/m): the raw gap would command 48 N
+    forces, modes = [], []
+    for _ in range(int(9.0 / dt)):
+        t += dt
+        clock[0] = t
+        slave.deliver(master.message(t, moved, Wrench(ZERO, ZERO)), t)
+        forces.append(float(np.linalg.norm(slave.control(own, dt).force)))
+        modes.append(slave.supervisor.mode)
+    speed = 0.25  # [safety] rebase_speed_mps's default (m/s)
+    rebase = slave.rebase
+    assert modes[0] == "hold" and modes[-1] == "engaged"  # the dwell, then align
+    assert rebase is None  # closed by the end
+    # the coupling error starts at zero and grows at no more than the re-base speed
+    first_align = modes.index("align")
+    assert forces[first_align] < 0.05 * k_p * 1.6
+    for i, f in enumerate(forces[first_align:]):
+        assert f <= k_p * speed * (i + 1) * dt + 2.0, (i, f)  # + the damping's share
+    assert max(forces) > 0.5 * k_p * 1.6  # it does close the gap in the end
+
+
+def test_reengaging_waits_for_the_dwell_so_a_flickering_link_does_not_flap() -> None:
+    master, slave, clock = pair()
+    own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
+    t = engage_then_lose(slave, master, clock, own)
+    dwell = slave.supervisor.reengage_dwell_s
+    assert dwell == 0.2
+    dt = 1.0 / 500.0
+    for _ in range(round(0.9 * dwell / dt)):  # fresh, but shorter than the dwell
+        t += dt
+        clock[0] = t
+        slave.deliver(master.message(t, own, Wrench(ZERO, ZERO)), t)
+        slave.control(own, dt)
+    assert slave.supervisor.mode == "hold"
+    for _ in range(round(0.2 * dwell / dt)):
+        t += dt
+        clock[0] = t
+        slave.deliver(master.message(t, own, Wrench(ZERO, ZERO)), t)
+        slave.control(own, dt)
+    assert slave.supervisor.mode == "align"
+
+
+def test_each_side_tells_the_peer_the_delay_it_measures() -> None:
+    master, slave, _ = pair()
+    own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
+    assert master.peer_measured_delay_s() is None
+    slave.deliver(master.message(0.0, own, Wrench(ZERO, ZERO)), 0.125)  # 125 ms on the way
+    assert slave.incoming_delay_s() == 0.125
+    master.deliver(slave.message(0.2, own, Wrench(ZERO, ZERO)), 0.2)
+    assert master.peer_measured_delay_s() == 0.125

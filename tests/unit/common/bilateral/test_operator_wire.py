@@ -147,6 +147,7 @@ def feedback() -> OperatorFeedback:
         op="live",
         d_s2m=0.88,
         gap=None,
+        d_m2s=0.54,
     )
 
 
