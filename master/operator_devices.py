@@ -74,9 +74,7 @@ class OperatorBackend(Protocol):
 
     def read(self, t_s: float) -> Reading: ...
 
-    def render(
-        self, sent: Reading, feedback: OperatorFeedback | None
-    ) -> None: ...
+    def render(self, sent: Reading, feedback: OperatorFeedback | None) -> None: ...
 
     def close(self) -> None: ...
 
@@ -230,18 +228,14 @@ class KeyboardBackend:
             self.levels.apply(parse_keys(data))
         return self.levels.reading()
 
-    def render(
-        self, sent: Reading, feedback: OperatorFeedback | None
-    ) -> None:
+    def render(self, sent: Reading, feedback: OperatorFeedback | None) -> None:
         import time
 
         now = time.monotonic()
         if now < self._next_render:
             return
         self._next_render = now + 0.1  # 10 Hz is plenty for a human, and cheap
-        text = "\x1b[H" + "".join(
-            line + "\x1b[K\r\n" for line in status_lines(sent, feedback)
-        )
+        text = "\x1b[H" + "".join(line + "\x1b[K\r\n" for line in status_lines(sent, feedback))
         self._out.write(text)
         self._out.flush()
 
@@ -354,9 +348,7 @@ class ReplayBackend:
             self._i += 1
         return self.recording.rows[self._i] if self._i >= 0 else Reading()
 
-    def render(
-        self, sent: Reading, feedback: OperatorFeedback | None
-    ) -> None:
+    def render(self, sent: Reading, feedback: OperatorFeedback | None) -> None:
         return None
 
     def close(self) -> None:

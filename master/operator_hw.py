@@ -100,9 +100,7 @@ class GamepadBackend:
         f = (self.max_n * ax[0], self.max_n * ax[1], self.max_n * ax[3])
         return Reading(f, (0.0, 0.0, self.max_nm * ax[2]))
 
-    def render(
-        self, sent: Reading, feedback: OperatorFeedback | None
-    ) -> None:
+    def render(self, sent: Reading, feedback: OperatorFeedback | None) -> None:
         return None  # a gamepad has no force display (rumble is not a force)
 
     def close(self) -> None:
@@ -157,9 +155,7 @@ class SpaceMouseBackend:
             (self.max_n * x, -self.max_n * y, -self.max_n * z), (0.0, 0.0, -self.max_nm * yaw)
         )
 
-    def render(
-        self, sent: Reading, feedback: OperatorFeedback | None
-    ) -> None:
+    def render(self, sent: Reading, feedback: OperatorFeedback | None) -> None:
         return None
 
     def close(self) -> None:
