@@ -14,8 +14,9 @@ their run folders:
 
 The runs are short (``RUN_S`` with 1 s stability windows, operator force zero): the verdict
 needs 4 windows after the 2.4 s start-up, so 6 s ends ``undetermined``, 6.5 s is the shortest
-that decides (simulated time), and 8 s leaves the real-time runs a margin. The summary of a recipe's separate nodes is built as ``teleop run``
-builds its own (``launcher.merge_summary`` of the run folder they all write).
+that decides (simulated time), and 8 s leaves the real-time runs a margin. The summary of a
+recipe's separate nodes is built as ``teleop run`` builds its own (``launcher.merge_summary``
+of the run folder they all write).
 """
 
 from __future__ import annotations
