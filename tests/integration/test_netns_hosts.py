@@ -404,10 +404,11 @@ def test_a_clock_offset_between_hosts_is_measured_and_the_delays_corrected(
     assert link["m2s"]["offset_corrected"] and link["s2m"]["offset_corrected"]
     assert raw["m2s"] == pytest.approx(540.0 + offset_ms, abs=3.0)
     assert raw["s2m"] == pytest.approx(880.0 - offset_ms, abs=3.0)
-    for recipe in recipes.values():  # the others' clocks agree (one machine), secured too
-        if recipe.name != "router":
+    for recipe in recipes.values():  # the others' clocks agree (one machine), secured too:
+        if recipe.name != "router":  # 0 lies within the uncertainty bound (+ clock reads)
             for role, report in recipe.summary["clock_offset"].items():
-                assert abs(report["offset_ms"]) < 1.0, (recipe.name, role, report)
+                bound_ms = report["uncertainty_ms"] + 0.05
+                assert abs(report["offset_ms"]) <= bound_ms, (recipe.name, role, report)
 
 
 def test_teleop_run_netns_used_its_own_hosts_and_left_nothing(
