@@ -275,6 +275,12 @@ NODES = {"netns": ("run",)}  # the processes whose end is the recipe's end
 WAVES = (("direct", "router", "netns"), ("tls", "mtls"))
 
 
+def root_links() -> list[str]:
+    """Interface names of the machine's own (root) network namespace."""
+    out = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True, check=True).stdout
+    return [line.split(":")[1].strip().split("@")[0] for line in out.splitlines()]
+
+
 def sid_of(name: str) -> str:
     return f"{name}x{os.getpid()}"
 
@@ -319,7 +325,15 @@ def finish(name: str, rig: HostRig) -> Recipe:
 
 
 @pytest.fixture(scope="module")
-def recipes(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Recipe]]:
+def root_links_before() -> list[str]:
+    """The machine's own interfaces before any topology of this module."""
+    return root_links()
+
+
+@pytest.fixture(scope="module")
+def recipes(
+    tmp_path_factory: pytest.TempPathFactory, root_links_before: list[str]
+) -> Iterator[dict[str, Recipe]]:
     """The recipes in :data:`WAVES`, each wave's at once on their own hosts; all finished when
     this yields."""
     root = tmp_path_factory.mktemp("hosts")
@@ -412,7 +426,7 @@ def test_a_clock_offset_between_hosts_is_measured_and_the_delays_corrected(
 
 
 def test_teleop_run_netns_used_its_own_hosts_and_left_nothing(
-    recipes: dict[str, Recipe],
+    recipes: dict[str, Recipe], root_links_before: list[str]
 ) -> None:
     """Its processes talked over the private subnet; after it, none of its namespaces remain."""
     recipe = recipes["netns"]
@@ -420,6 +434,8 @@ def test_teleop_run_netns_used_its_own_hosts_and_left_nothing(
     assert all(ep.startswith("tcp/10.231.0.") for ep in session["endpoints"].values()), session
     tag = f"zt{recipe.rig.procs['run'].pid}x"
     assert [ns for ns in list_netns() if ns.startswith(tag)] == []
+    # no interface of any topology ever appears in the machine's own namespace
+    assert set(root_links()) <= set(root_links_before), (root_links(), root_links_before)
 
 
 # ---- teleop run --netns: nothing left behind however it ends ------------------------------
