@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -19,13 +18,25 @@ from typing import Any
 
 import numpy as np
 
+from zenoh_teleop.common.app.launcher import teleop_command
+
 SAMPLE_S = 2.0
 WARMUP_FRAC = 0.2
 ROLES = ("master", "slave", "link")
 
 
+def role_of(argv: list[bytes]) -> str | None:
+    """The command of a ``python [flags] -m zenoh_teleop.common.app.cli <command> ...`` argv
+    (as :func:`teleop_command` starts children), else None."""
+    module = b"zenoh_teleop.common.app.cli"
+    for i in range(1, len(argv) - 2):
+        if argv[i] == b"-m" and argv[i + 1] == module:
+            return argv[i + 2].decode(errors="replace")
+    return None
+
+
 def _children(pid: int) -> dict[str, int]:
-    """role -> pid of the launcher's ``python -m zenoh_teleop.common.app.cli <role>`` children."""
+    """role -> pid of the launcher's children (see :func:`role_of`)."""
     out: dict[str, int] = {}
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
@@ -35,8 +46,9 @@ def _children(pid: int) -> dict[str, int]:
             argv = (stat.parent / "cmdline").read_bytes().split(b"\0")
         except (OSError, ValueError, IndexError):
             continue
-        if len(argv) > 3 and argv[1:3] == [b"-m", b"zenoh_teleop.common.app.cli"]:
-            out[argv[3].decode()] = int(stat.parent.name)
+        role = role_of(argv)
+        if role is not None:
+            out[role] = int(stat.parent.name)
     return out
 
 
@@ -54,15 +66,8 @@ def bench_memory(seconds: float = 300.0) -> dict[str, Any]:
     """RSS at start and end and its slope per process of a ``seconds``-long run."""
     samples: dict[str, list[tuple[float, float]]] = {r: [] for r in ROLES}
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [
-            sys.executable,
-            "-m",
-            "zenoh_teleop.common.app.cli",
-            "run",
-            "paper-experiment",
-            "--duration",
-        ]
-        cmd += [str(seconds), "--quiet", "--no-plots", "--out", str(Path(tmp) / "run")]
+        cmd = [*teleop_command(), "run", "paper-experiment", "--duration", str(seconds)]
+        cmd += ["--quiet", "--no-plots", "--out", str(Path(tmp) / "run")]
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         started = time.monotonic()
         while proc.poll() is None:
@@ -82,7 +87,7 @@ def bench_memory(seconds: float = 300.0) -> dict[str, Any]:
         "wall_s": round(wall_s, 1),
         "node_s": node_s,  # < wall_s on a loaded machine: the loops ran slower than real time
     }
-    if proc.returncode != 0:
+    if proc.returncode not in (0, 5):  # 5: finished, verdict undetermined
         report["stderr"] = stderr[-500:]
     for role, rows in samples.items():
         report[role] = _fit(rows)
