@@ -63,7 +63,7 @@ class LiveMasterNode(TeleopNode):
         return {OPERATOR_INPUT: self.live.deliver}
 
     def side_outputs(self) -> Mapping[str, Callable[[], bytes | None]]:
-        return {OPERATOR_FEEDBACK: self.feedback_payload}
+        return {**super().side_outputs(), OPERATOR_FEEDBACK: self.feedback_payload}
 
     def feedback(self) -> OperatorFeedback:
         """This tick's feedback (call after :meth:`tick`)."""

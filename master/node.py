@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.node.teleop_node import TelemetrySink, TeleopNode, build_node
@@ -14,6 +15,7 @@ def build_master(
     sid: str,
     wall_clock: Callable[[], float],
     telemetry: TelemetrySink | None = None,
+    image_stream: Any = None,
 ) -> TeleopNode:
     """The master node of a scenario, driven by the scripted operator of ``[operator]``, or
     by the live one (``profile = "live"``, :mod:`zenoh_teleop.master.live_master`)."""
@@ -22,7 +24,9 @@ def build_master(
         from zenoh_teleop.master.live_master import LiveMasterNode
 
         live = LiveOperator(scenario.operator, sid, wall_clock)
-        return build_node("master", sid, scenario, live, wall_clock, telemetry, LiveMasterNode)
+        return build_node(
+            "master", sid, scenario, live, wall_clock, telemetry, LiveMasterNode, image_stream
+        )
     if scenario.operator.profile == "replay":
         from pathlib import Path
 
@@ -31,7 +35,10 @@ def build_master(
         recorded = RecordedOperator(
             load_recording(Path(scenario.operator.replay_file)), scenario.operator
         )
-        return build_node("master", sid, scenario, recorded, wall_clock, telemetry)
+        return build_node(
+            "master", sid, scenario, recorded, wall_clock, telemetry, image_stream=image_stream
+        )
+    scripted = OperatorInput(scenario.operator)
     return build_node(
-        "master", sid, scenario, OperatorInput(scenario.operator), wall_clock, telemetry
+        "master", sid, scenario, scripted, wall_clock, telemetry, image_stream=image_stream
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.node.teleop_node import TelemetrySink, TeleopNode, build_node
@@ -14,6 +15,10 @@ def build_slave(
     sid: str,
     wall_clock: Callable[[], float],
     telemetry: TelemetrySink | None = None,
+    image_stream: Any = None,
 ) -> TeleopNode:
     """The slave node of a scenario, in contact with the environment of ``[environment]``."""
-    return build_node("slave", sid, scenario, EnvironmentContact(scenario), wall_clock, telemetry)
+    contact = EnvironmentContact(scenario)
+    return build_node(
+        "slave", sid, scenario, contact, wall_clock, telemetry, image_stream=image_stream
+    )

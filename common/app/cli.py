@@ -87,6 +87,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument(
+        "--view",
+        action="store_true",
+        help="also serve the Foxglove live view (teleop view) of the run, see --view-port",
+    )
+    run.add_argument(
+        "--view-port", type=int, default=8765, help="live view WebSocket port (default 8765)"
+    )
     from zenoh_teleop.common.app.operator_cli import add_run_operator_arguments
 
     add_run_operator_arguments(run)
@@ -170,6 +178,22 @@ def _parser() -> argparse.ArgumentParser:
         "--timeout", type=float, default=5.0, help="seconds to wait for the nodes (default 5)"
     )
 
+    view = sub.add_parser(
+        "view",
+        help="a read-only observer serving a Foxglove live WebSocket (needs the view extra)",
+    )
+    view.add_argument(
+        "--run", type=Path, default=None, help="run folder of a `teleop run` in progress"
+    )
+    view.add_argument("--sid", default=None, help="session id (default: from --run)")
+    view.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode")
+    view.add_argument("--connect", action="append", default=[], help="Zenoh connect endpoint")
+    view.add_argument(
+        "--zenoh-config", default=None, help="Zenoh JSON5 config (e.g. observer.json5, secured)"
+    )
+    view.add_argument("--host", default="127.0.0.1", help="WebSocket address (default 127.0.0.1)")
+    view.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
+
     router = sub.add_parser("router", help="a Zenoh router (there is no zenohd on PyPI)")
     router.add_argument(
         "--listen", action="append", default=[], help="endpoint, e.g. tcp/0.0.0.0:7447 (repeatable)"
@@ -197,8 +221,15 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("run_dir", type=Path)
 
     export = sub.add_parser("export", help="export a run's telemetry to MCAP (opens in Foxglove)")
-    export.add_argument("run_dir", type=Path)
+    export.add_argument("run_dir", type=Path, nargs="?", default=None)
     export.add_argument("--mcap", type=Path, default=None, help="output (default RUN_DIR/run.mcap)")
+    export.add_argument(
+        "--layout",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write the Foxglove layout (3D, Image and Plot panels) to FILE",
+    )
 
     bench = sub.add_parser("bench", help="benchmarks; prints JSON")
     bench.add_argument("--sim", action="store_true", help="simulated-time speed of paper-contact")
@@ -273,12 +304,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
             from zenoh_teleop.common.app.launcher import run_distributed
             from zenoh_teleop.common.app.operator_cli import run_foreground_operator
 
+            if args.view:
+                from zenoh_teleop.common.app.view import require_foxglove
+
+                require_foxglove()
             summary = run_distributed(
                 scenario,
                 out,
                 show_progress=not args.quiet,
                 plots=not args.no_plots,
                 foreground=run_foreground_operator(args),
+                view_port=args.view_port if args.view else None,
             )
     for warning in summary.get("warnings") or []:
         print(f"teleop: warning: {warning}", file=sys.stderr)
@@ -331,6 +367,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
         net=_net(args),
         via_link=not args.direct,
         peer_wait_s=args.peer_wait,
+        stream_hz=scenario.camera.stream_hz,
     )
     status = run_node_process(scenario, opts, build_role, stop)
     if status == 3:
@@ -437,6 +474,28 @@ def _read_session_file(run_dir: Path) -> dict[str, Any]:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ConfigError(f"--run: cannot read {path}: {exc}") from exc
     raise ConfigError(f"--run: {path} has no sid/endpoints")
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.app.view import ViewTarget, require_foxglove, run_view, target_from_run
+
+    require_foxglove()
+    if not 0 <= args.port <= 65535:
+        raise ConfigError(f"--port {args.port}: must be in 0..65535")
+    args.listen = []
+    net = _net(args)
+    if args.run is not None:
+        target = target_from_run(args.run, net)
+        if args.sid is not None:
+            target = ViewTarget(args.sid, target.net, target.scenario)
+    else:
+        target = ViewTarget(args.sid or "default", net)
+    stop = _child_stop_flag()
+
+    def ready(url: str) -> None:
+        print(f"teleop view: session {target.sid!r} on {url} (Ctrl-C to stop)", flush=True)
+
+    return run_view(target, args.host, args.port, stop, ready)
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
@@ -580,6 +639,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_link(args)
         if args.command == "router":
             return _cmd_router(args)
+        if args.command == "view":
+            return _cmd_view(args)
         if args.command == "engage":
             return _cmd_engage(args)
         if args.command == "human":

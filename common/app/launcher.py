@@ -207,8 +207,12 @@ def run_distributed(
     show_progress: bool = True,
     plots: bool = True,
     foreground: Foreground | None = None,
+    view_port: int | None = None,
 ) -> dict[str, Any]:
     """Run a scenario in real time as three processes; returns the merged summary.
+
+    ``view_port``: also start ``teleop view`` on that port (an observer: its exit never
+    aborts the run; its output in ``logs/view.log``).
 
     ``foreground`` (``teleop run --operator``): run in this process's terminal instead of the
     progress line once every process is ready, until it returns (the operator quits) or a node
@@ -223,6 +227,7 @@ def run_distributed(
     endpoints = {role: f"tcp/127.0.0.1:{port}" for role, port in ports.items()}
     (out / "session.json").write_text(json.dumps({"sid": sid, "endpoints": endpoints}) + "\n")
     procs: dict[str, subprocess.Popen[bytes]] = {}
+    observers: dict[str, subprocess.Popen[bytes]] = {}  # not supervised: the run goes on
     exit_codes: dict[str, int | None] = {}
     aborted = ""
     show = show_progress and foreground is None
@@ -237,6 +242,10 @@ def run_distributed(
             for role in roles:
                 with open(out / "logs" / f"{role}.log", "wb") as log:
                     procs[role] = _start(commands[role], log)
+            if view_port is not None:
+                view_cmd = [*teleop_command(), "view", "--run", str(out), "--port", str(view_port)]
+                with open(out / "logs" / "view.log", "wb") as log:
+                    observers["view"] = _start(view_cmd, log)
             if foreground is None:
                 aborted = _supervise(scenario, out, procs, watch, statuses, bar)
             else:
@@ -249,6 +258,7 @@ def run_distributed(
         aborted = interrupt_reason(exc)
     finally:
         _stop(procs, roles)
+        _stop(observers, tuple(observers))
         exit_codes = {role: p.returncode for role, p in procs.items()}
         if bar is not None:
             bar.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 from zenoh_teleop.common.bilateral.messages import Role
 from zenoh_teleop.common.config import Scenario
@@ -15,12 +16,15 @@ def build_role(
     sid: str,
     wall_clock: Callable[[], float],
     telemetry: TelemetrySink | None = None,
+    image_stream: Any = None,
 ) -> EndpointNode:
-    """Build the master or the slave node of a scenario (``[robot] slave``: quadrotor or arm)."""
+    """Build the master or the slave node of a scenario (``[robot] slave``: quadrotor or arm).
+
+    ``image_stream``: where the quadrotor nodes' cameras stream for viewers (real time)."""
     if role == "master":
         from zenoh_teleop.master.node import build_master
 
-        return build_master(scenario, sid, wall_clock, telemetry)
+        return build_master(scenario, sid, wall_clock, telemetry, image_stream)
     if role == "slave" and scenario.robot.slave == "arm":
         from zenoh_teleop.slave.arm_node import build_arm_slave
 
@@ -28,5 +32,5 @@ def build_role(
     if role == "slave":
         from zenoh_teleop.slave.node import build_slave
 
-        return build_slave(scenario, sid, wall_clock, telemetry)
+        return build_slave(scenario, sid, wall_clock, telemetry, image_stream)
     raise ValueError(f"role={role!r}: must be 'master' or 'slave'")

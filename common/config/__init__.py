@@ -228,6 +228,9 @@ class CameraConfig(Section):
         -100.0, 100.0, "principal-point error (du, dv) given to the observer (px)", (0.0, 0.0)
     )
     snapshots: int = _num(0, 16, "rendered: camera frames saved to plots/camera_<role>.png", 4)
+    stream_hz: float = _num(
+        0.0, 60.0, "viewer stream teleop/<sid>/<role>/image (Hz; 0 = off)", 10.0
+    )
     worker: bool = field(
         default=True,
         metadata={

@@ -15,7 +15,7 @@ estimate and the newest peer state; add the external wrench; step the physics
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -118,6 +118,30 @@ class TeleopNode(EndpointNode):
         self._snapshot_times = [k * run.duration_s / max(n_snap, 1) for k in range(n_snap)]
         self.camera_snapshots: list[CameraSnapshot] = []
         self.last_external = Wrench(np.zeros(3), np.zeros(3))
+        self._last_frame: FeatureFrame | None = None
+        self._points_stream: Any = None  # (FrameStreamer, _LatestPayload) of stream_points()
+
+    def stream_points(self, stream_hz: float) -> None:
+        """Stream the camera's detected points (no image) at ``stream_hz`` (Hz of the node's
+        clock) as the side output ``<role>/image``: the analytic camera's viewer stream."""
+        from zenoh_teleop.common.sim.frame_stream import FrameStreamer
+
+        latest = _LatestPayload()
+        self._points_stream = (FrameStreamer(latest, self.role, stream_hz, self._wall), latest)
+
+    def side_outputs(self) -> Mapping[str, Callable[[], bytes | None]]:
+        if self._points_stream is None:
+            return {}
+        return {f"{self.role}/image": self._points_payload}
+
+    def _points_payload(self) -> bytes | None:
+        streamer, latest = self._points_stream
+        frame, t = self._last_frame, self.world.time_s
+        if frame is None or not streamer.due(t):
+            return None
+        cam = self.scenario.camera
+        streamer.offer(t, self.world.relative_pose(), frame, None, (cam.width, cam.height))
+        return latest.take()
 
     @property
     def t_s(self) -> float:
@@ -135,6 +159,7 @@ class TeleopNode(EndpointNode):
         g_true = self.world.relative_pose()
         if t + 1e-9 >= self._next_frame_s:
             frame = self.features.capture(g_true, t)
+            self._last_frame = frame
             self._feature_count = frame.count
             if self._snapshot_times and t + 1e-9 >= self._snapshot_times[0]:
                 self._take_snapshot(frame)
@@ -196,6 +221,23 @@ class TeleopNode(EndpointNode):
         self.world.close()
 
 
+class _LatestPayload:
+    """An image sink that keeps the last payload put until it is taken."""
+
+    def __init__(self) -> None:
+        self._payload: bytes | None = None
+
+    def put(self, payload: bytes) -> None:
+        self._payload = payload
+
+    def take(self) -> bytes | None:
+        payload, self._payload = self._payload, None
+        return payload
+
+    def close(self) -> None:
+        self._payload = None
+
+
 def build_node(
     role: Role,
     sid: str,
@@ -204,10 +246,14 @@ def build_node(
     wall_clock: Callable[[], float],
     telemetry: TelemetrySink | None = None,
     node_cls: type[TeleopNode] = TeleopNode,
+    image_stream: Any = None,
 ) -> TeleopNode:
     """A node with its PyBullet quadrotor world and its camera (analytic or rendered).
 
     ``node_cls``: a subclass of :class:`TeleopNode` to build instead (the live master).
+    ``image_stream`` (a :class:`common.sim.frame_stream.ImageStream`, real time only): the
+    camera worker streams its images there; an analytic camera streams its points as the
+    side output ``<role>/image`` instead (rendered in the tick: no stream).
 
     A rendered camera with ``[camera] worker`` renders in its own process, one frame late
     (see :mod:`zenoh_teleop.common.sim.camera_worker`); the node's ``close()`` stops that process.
@@ -223,31 +269,21 @@ def build_node(
     features: FeatureSource
     node_world: RobotWorld
     if cam.mode == "rendered":
-        from zenoh_teleop.common.sim.rendered_camera import (
-            RenderedCameraSpec,
-            RenderedFeatureSource,
-        )
+        from zenoh_teleop.common.sim.rendered_camera import RenderedFeatureSource
         from zenoh_teleop.common.vision.markers import corner_points
 
         layout = marker_layout(scenario)
         g0 = initial_pose(scenario, role)
-        render_spec = RenderedCameraSpec(
-            width=cam.width,
-            height=cam.height,
-            vertical_fov_deg=cam.vertical_fov_deg,
-            noise_px=cam.noise_px,
-            image_noise_std=cam.image_noise_std,
-            distortion=cam.distortion,
-            calibration_error_focal=cam.calibration_error_focal,
-            calibration_error_principal_px=cam.calibration_error_principal_px,
-        )
+        render_spec = rendered_camera_spec(scenario)
         world = QuadrotorWorld(spec, corner_points(layout), g0)
         node_world = world
         if cam.worker:
             from zenoh_teleop.common.sim.camera_worker import WorkerFeatureSource, WorldWithCamera
 
             try:
-                worker = WorkerFeatureSource(layout, render_spec, rng, g0, name=f"{role} camera")
+                worker = WorkerFeatureSource(
+                    layout, render_spec, rng, g0, name=f"{role} camera", stream=image_stream
+                )
             except BaseException:
                 world.close()
                 raise
@@ -271,10 +307,30 @@ def build_node(
         )
         node_world = world
     try:
-        return node_cls(role, sid, scenario, node_world, features, external, wall_clock, telemetry)
+        node = node_cls(role, sid, scenario, node_world, features, external, wall_clock, telemetry)
+        if image_stream is not None and cam.mode == "analytic" and image_stream.stream_hz > 0:
+            node.stream_points(image_stream.stream_hz)
+        return node
     except BaseException:
         node_world.close()  # a camera worker must not outlive a node that failed to build
         raise
+
+
+def rendered_camera_spec(scenario: Scenario) -> Any:
+    """The :class:`~common.sim.rendered_camera.RenderedCameraSpec` of ``[camera]``."""
+    from zenoh_teleop.common.sim.rendered_camera import RenderedCameraSpec
+
+    cam = scenario.camera
+    return RenderedCameraSpec(
+        width=cam.width,
+        height=cam.height,
+        vertical_fov_deg=cam.vertical_fov_deg,
+        noise_px=cam.noise_px,
+        image_noise_std=cam.image_noise_std,
+        distortion=cam.distortion,
+        calibration_error_focal=cam.calibration_error_focal,
+        calibration_error_principal_px=cam.calibration_error_principal_px,
+    )
 
 
 def marker_layout(scenario: Scenario) -> Any:

@@ -97,6 +97,7 @@ class NodeProcessOptions:
     via_link: bool = True
     peer_wait_s: float = 60.0
     status_hz: float = 2.0
+    stream_hz: float = 0.0  # the camera's viewer stream ([camera] stream_hz; 0 = off)
 
 
 class StopFlag(threading.Event):
@@ -117,6 +118,18 @@ class StopFlag(threading.Event):
 
 def _delay_stats_ms(delays_s: Reservoir) -> dict[str, float]:
     return delays_s.stats(scale=1e3)
+
+
+def _image_stream(opts: NodeProcessOptions) -> dict[str, Any]:
+    """The builder's ``image_stream`` keyword: the camera's viewer stream, if ``stream_hz`` > 0
+    (kept off the builder's call for builders that take none)."""
+    if opts.stream_hz <= 0.0:
+        return {}
+    from zenoh_teleop.common.transport.image_stream import ZenohImageStream, worker_net
+
+    return {
+        "image_stream": ZenohImageStream(worker_net(opts.net), opts.sid, opts.role, opts.stream_hz)
+    }
 
 
 def run_node_process(
@@ -169,7 +182,7 @@ def run_node_process(
                 )
                 return ExitCode.NO_PEER
             io.mailbox.drain()  # anything that arrived before engagement is stale
-            node = build(role, scenario, sid, time.time, writer.write)
+            node = build(role, scenario, sid, time.time, writer.write, **_image_stream(opts))
             node.incarnation = incarnation
             stack.callback(node.close)
             for name, handler in node.side_inputs().items():

@@ -78,6 +78,7 @@ from numpy.typing import NDArray
 from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.geometry import Array, make_pose, rotz
 from zenoh_teleop.common.math.stats import median_p99
+from zenoh_teleop.common.sim.frame_stream import FrameStreamer, ImageStream
 from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
 from zenoh_teleop.common.sim.rendered_camera import (
     MIN_FEATURE_POINTS,
@@ -175,6 +176,7 @@ def _serve(
     spec: RenderedCameraSpec,
     rng: np.random.Generator,
     g_co_initial: Array,
+    stream: ImageStream | None = None,
 ) -> None:
     """Worker main: build the scene, then answer requests until stopped or orphaned."""
     die_with_parent(parent_pid)  # even while rendering, and when the node is killed with -9
@@ -191,7 +193,7 @@ def _serve(
         world.client.removeBody(world.target_id)
         source = RenderedFeatureSource(world, layout, spec, rng)
         conn.send_bytes(_pack(("ready", os.getpid())))
-        _answer(conn, parent_pid, source)
+        _answer(conn, parent_pid, source, _open_stream(stream))
     except (BrokenPipeError, ConnectionResetError, EOFError):
         pass  # the parent is gone
     except BaseException:
@@ -251,13 +253,32 @@ class _RenderTurn:
             self._fd = None
 
 
-def _answer(conn: Connection, parent_pid: int, source: RenderedFeatureSource) -> None:
+def _open_stream(stream: ImageStream | None) -> FrameStreamer | None:
+    """The viewer stream, if any; one that cannot open is reported and left off (viewers
+    are optional, the node's frames are not)."""
+    if stream is None or stream.stream_hz <= 0.0:
+        return None
+    try:
+        return FrameStreamer(stream.open(), stream.role, stream.stream_hz)
+    except Exception as exc:
+        print(f"camera worker: image stream off: {exc}", file=sys.stderr, flush=True)
+        return None
+
+
+def _answer(
+    conn: Connection,
+    parent_pid: int,
+    source: RenderedFeatureSource,
+    streamer: FrameStreamer | None,
+) -> None:
     images: collections.OrderedDict[int, NDArray[np.uint8]] = collections.OrderedDict()
     turn = _RenderTurn()
     try:
-        _answer_requests(conn, parent_pid, source, images, turn)
+        _answer_requests(conn, parent_pid, source, images, turn, streamer)
     finally:
         turn.close()
+        if streamer is not None:
+            streamer.close()
 
 
 def _answer_requests(
@@ -266,7 +287,9 @@ def _answer_requests(
     source: RenderedFeatureSource,
     images: collections.OrderedDict[int, NDArray[np.uint8]],
     turn: _RenderTurn,
+    streamer: FrameStreamer | None,
 ) -> None:
+    size = (source.spec.width, source.spec.height)
     while True:
         if not conn.poll(_PARENT_CHECK_S):
             if os.getppid() != parent_pid:
@@ -281,6 +304,8 @@ def _answer_requests(
             while len(images) > _IMAGES_KEPT:
                 images.popitem(last=False)
             conn.send_bytes(_pack_frame(seq, frame, source.last_render_ms, source.last_detect_ms))
+            if streamer is not None and streamer.due(t_s):  # after the reply: the node waits not
+                streamer.offer(t_s, g_co, frame, images[seq], size)
             continue
         request = pickle.loads(data[1:])
         if request[0] == "image":
@@ -328,6 +353,7 @@ class WorkerFeatureSource:
         name: str = "camera",
         start_timeout_s: float = 60.0,
         frame_timeout_s: float = 10.0,
+        stream: ImageStream | None = None,
     ) -> None:
         self.name = name
         self.layout = layout
@@ -363,7 +389,7 @@ class WorkerFeatureSource:
         self._conn, child_conn = context.Pipe(duplex=True)
         self._process = context.Process(
             target=_serve,
-            args=(child_conn, os.getpid(), layout, spec, rng, g0),
+            args=(child_conn, os.getpid(), layout, spec, rng, g0, stream),
             name=f"teleop-{name}".replace(" ", "-"),
             daemon=True,
         )

@@ -1,0 +1,237 @@
+"""``teleop run --view``: a Foxglove WebSocket client watches one real run of paper-experiment.
+
+The client speaks the Foxglove WebSocket protocol with plain ``websockets``: it takes the
+server's channel advertisements, subscribes, and decodes binary ``messageData`` frames
+(opcode 1, u32 subscription id, u64 log time ns, payload) with the protobuf schemas the
+server advertised. One run (module-scoped) serves every assertion; the run's loop overruns
+are printed beside those of the same-length run without the view (in the test report, not
+asserted as a time).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import contextlib
+import json
+import os
+import signal
+import struct
+import subprocess
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from zenoh_teleop.common.app.launcher import teleop_command
+from zenoh_teleop.common.transport.net import free_tcp_port
+
+cv2 = pytest.importorskip("cv2")
+websockets = pytest.importorskip("websockets")
+pytest.importorskip("foxglove")
+descriptor_pb2 = pytest.importorskip("google.protobuf.descriptor_pb2")
+from google.protobuf import descriptor_pool, message_factory  # noqa: E402
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
+
+RUN_S = 10.0  # the client has what it needs ≈ 2 s after the nodes engage
+WIDTH, HEIGHT = 160, 120  # paper-experiment's [camera] width, height
+FIRST_DATA_S = 5.0  # the acceptance bound: a transform of each robot and an image within 5 s
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+@dataclass
+class Received:
+    """What the client decoded, per topic: the decoded protobuf messages or JSON objects."""
+
+    channels: dict[str, dict[str, Any]] = field(default_factory=dict)
+    messages: dict[str, list[Any]] = field(default_factory=dict)
+    subprotocol: str | None = None
+    first_data_s: dict[str, float] = field(default_factory=dict)  # since connected, s
+    started: float = 0.0  # monotonic time of the connection, s
+
+
+def _message_class(schema_name: str, schema_b64: str) -> Any:
+    files = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
+    pool = descriptor_pool.DescriptorPool()
+    for f in files.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+
+
+WANTED_TOPICS = ("/tf", "/master/image", "/slave/image", "/master/corners", "/slave/corners")
+WANTED_FRAMES = {"master/camera_est", "slave/camera_est", "master/camera", "slave/camera"}
+
+
+def _frames(got: Received) -> set[str]:
+    return {t.child_frame_id for m in got.messages.get("/tf", []) for t in m.transforms}
+
+
+def _enough(got: Received) -> bool:
+    """Every wanted topic 3 times, every robot frame seen, 2 s after the data started."""
+    if not got.first_data_s or time.monotonic() - got.started - min(got.first_data_s.values()) < 2:
+        return False
+    return (
+        all(len(got.messages.get(t, ())) >= 3 for t in WANTED_TOPICS)
+        and (_frames(got)) >= WANTED_FRAMES
+    )
+
+
+async def _watch(url: str, deadline_s: float) -> Received:
+    """Connect (retrying), subscribe to every channel advertised, and decode what arrives
+    until :func:`_enough` or ``deadline_s`` (monotonic clock)."""
+    got = Received()
+    while True:
+        try:
+            ws = await websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None)
+            break
+        except OSError:
+            if time.monotonic() > deadline_s:
+                raise
+            await asyncio.sleep(0.2)  # polling for the server to listen, bounded by deadline_s
+    connected = got.started = time.monotonic()
+    async with ws:
+        got.subprotocol = ws.subprotocol
+        classes: dict[int, Any] = {}
+        topic_of_sub: dict[int, str] = {}
+        while time.monotonic() < deadline_s and not _enough(got):
+            try:
+                left = max(0.05, deadline_s - time.monotonic())
+                frame = await asyncio.wait_for(ws.recv(), timeout=left)
+            except TimeoutError:
+                break
+            if isinstance(frame, str):
+                op = json.loads(frame)
+                if op.get("op") == "advertise":
+                    subs = []
+                    for ch in op["channels"]:
+                        sub_id = len(topic_of_sub) + 1
+                        got.channels[ch["topic"]] = ch
+                        topic_of_sub[sub_id] = ch["topic"]
+                        if ch["encoding"] == "protobuf":
+                            classes[sub_id] = _message_class(ch["schemaName"], ch["schema"])
+                        subs.append({"id": sub_id, "channelId": ch["id"]})
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                continue
+            if frame[0] != 1:  # only messageData
+                continue
+            sub_id, _log_ns = struct.unpack_from("<IQ", frame, 1)
+            payload = frame[13:]
+            topic = topic_of_sub[sub_id]
+            if sub_id in classes:
+                message = classes[sub_id].FromString(payload)
+            else:
+                message = json.loads(payload)
+            got.messages.setdefault(topic, []).append(message)
+            got.first_data_s.setdefault(topic, time.monotonic() - connected)
+    return got
+
+
+def _kill_group(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+@dataclass
+class ViewedRun:
+    run_dir: Path
+    returncode: int
+    received: Received
+    view_log: str
+
+
+@pytest.fixture(scope="module")
+def viewed_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ViewedRun]:
+    tmp = tmp_path_factory.mktemp("view")
+    run_dir = tmp / "run"
+    port = free_tcp_port()
+    cmd = [
+        *teleop_command(), "run", "paper-experiment", "--duration", str(RUN_S), "--out",
+        str(run_dir), "--quiet", "--no-plots", "--view", "--view-port", str(port),
+    ]  # fmt: skip
+    with open(tmp / "run.out", "wb") as out:
+        proc = subprocess.Popen(
+            cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )  # fmt: skip
+    try:
+        # the view starts once session.json is written; data flows once the nodes engage
+        received = asyncio.run(_watch(f"ws://127.0.0.1:{port}", time.monotonic() + 120))
+        rc = proc.wait(timeout=120)
+        view_log = (run_dir / "logs" / "view.log").read_text(errors="replace")
+        yield ViewedRun(run_dir, rc, received, view_log)
+    finally:
+        _kill_group(proc)
+
+
+def test_the_client_is_offered_the_typed_channels(viewed_run: ViewedRun) -> None:
+    got = viewed_run.received
+    assert got.subprotocol in SUBPROTOCOLS
+    for topic, schema in (
+        ("/tf", "foxglove.FrameTransforms"),
+        ("/master/image", "foxglove.CompressedImage"),
+        ("/slave/image", "foxglove.CompressedImage"),
+        ("/master/corners", "foxglove.ImageAnnotations"),
+        ("/master/pose_est", "foxglove.PoseInFrame"),
+    ):
+        assert got.channels[topic]["schemaName"] == schema, topic
+        assert got.channels[topic]["encoding"] == "protobuf"
+
+
+def test_transforms_of_both_robots_and_images_arrive_within_5_s(viewed_run: ViewedRun) -> None:
+    got = viewed_run.received
+    counts = {topic: len(m) for topic, m in got.messages.items()}
+    assert _frames(got) >= WANTED_FRAMES, counts
+    # the nodes engage a few seconds after the view connects: time from the first message of
+    # any channel, which is when data starts to flow
+    start = min(got.first_data_s.values())
+    for topic in ("/tf", "/master/image", "/slave/image"):
+        assert got.first_data_s[topic] - start < FIRST_DATA_S, (topic, got.first_data_s)
+    for role in ("master", "slave"):
+        image = got.messages[f"/{role}/image"][-1]
+        assert image.format == "jpeg"
+        decoded = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_UNCHANGED)
+        assert decoded is not None and decoded.shape[:2] == (HEIGHT, WIDTH), role
+        corners = got.messages[f"/{role}/corners"][-1]
+        assert len(corners.points) == 2  # detected and predicted
+        assert len(corners.points[0].points) >= 4
+
+
+def test_the_camera_transform_is_the_observed_pose(viewed_run: ViewedRun) -> None:
+    """target -> camera is g_co⁻¹: its translation's length is the camera's distance to the
+    target, the length of the streamed pose_true position."""
+    got = viewed_run.received
+    pose = got.messages["/master/pose_true"][-1].pose.position
+    tf = [
+        t for m in got.messages["/tf"] for t in m.transforms if t.child_frame_id == "master/camera"
+    ][-1]
+    d_pose = np.linalg.norm([pose.x, pose.y, pose.z])
+    d_tf = np.linalg.norm([tf.translation.x, tf.translation.y, tf.translation.z])
+    assert 0.3 < d_pose < 5.0
+    assert d_tf == pytest.approx(d_pose, rel=0.2)  # a frame or so apart at most
+
+
+def test_the_run_with_the_view_is_stable_and_reports_its_overruns(viewed_run: ViewedRun) -> None:
+    assert viewed_run.returncode in (0, 5), viewed_run.run_dir  # stable, or too short to tell
+    summary = json.loads((viewed_run.run_dir / "summary.json").read_text())
+    assert summary.get("verdict") != "unstable", summary.get("instability")
+    loop = summary["loop"]
+    print(
+        f"\nloop overruns with the view: master {loop['master']['overrun_frac']:.4f}, "
+        f"slave {loop['slave']['overrun_frac']:.4f}"
+    )
+    assert "teleop view:" in viewed_run.view_log
+    counters = json.loads(viewed_run.view_log.strip().splitlines()[-1].split("teleop view: ", 1)[1])
+    assert counters["images"] > 0 and counters["states"] > 0
+    assert counters["rejected"] == 0
