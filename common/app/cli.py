@@ -546,6 +546,18 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from zenoh_teleop.common.record.telemetry import TelemetryError, export_mcap
 
+    if args.layout is not None:
+        from zenoh_teleop.common.app.view import require_foxglove
+
+        require_foxglove()
+        from zenoh_teleop.common.record.foxglove_export import layout
+
+        args.layout.write_text(layout().to_json() + "\n")
+        print(args.layout)
+        if args.run_dir is None:
+            return ExitCode.OK
+    if args.run_dir is None:
+        raise ConfigError("teleop export: give a RUN_DIR, --layout FILE, or both")
     _check_run_dir("teleop export", args.run_dir)
     logs = {path.stem: path for path in sorted((args.run_dir / "telemetry").glob("*.msgpack"))}
     if not logs:
@@ -553,13 +565,34 @@ def _cmd_export(args: argparse.Namespace) -> int:
         return ExitCode.BAD_INPUT
     out = args.mcap if args.mcap is not None else args.run_dir / "run.mcap"
     try:
-        export_mcap(logs, out)
+        typed = _typed_export(args.run_dir, logs, out)
+        if not typed:
+            export_mcap(logs, out)
     except (TelemetryError, OSError, KeyError, ValueError) as exc:
         out.unlink(missing_ok=True)
         print(f"teleop export: cannot export {args.run_dir}: {_one_line(exc)}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     print(out)
     return ExitCode.OK
+
+
+def _typed_export(run_dir: Path, logs: dict[str, Path], out: Path) -> bool:
+    """The typed export (foxglove schemas) if foxglove-sdk is installed; else a note on
+    stderr and False (the JSON rows alone are written)."""
+    from zenoh_teleop.common.app.view import EXTRA_HINT, camera_models
+
+    try:
+        from zenoh_teleop.common.record.foxglove_export import export_typed_mcap
+    except ImportError:
+        print(
+            f"teleop export: telemetry rows only (JSON); typed 3D/Image channels: {EXTRA_HINT}",
+            file=sys.stderr,
+        )
+        return False
+    config = run_dir / "config.toml"
+    cameras = camera_models(load_scenario(str(config))) if config.exists() else None
+    export_typed_mcap(run_dir, logs, out, cameras)
+    return True
 
 
 def _one_line(exc: BaseException) -> str:

@@ -128,7 +128,13 @@ def _image_stream(opts: NodeProcessOptions) -> dict[str, Any]:
     from zenoh_teleop.common.transport.image_stream import ZenohImageStream, worker_net
 
     return {
-        "image_stream": ZenohImageStream(worker_net(opts.net), opts.sid, opts.role, opts.stream_hz)
+        "image_stream": ZenohImageStream(
+            worker_net(opts.net),
+            opts.sid,
+            opts.role,
+            opts.stream_hz,
+            str(opts.out_dir / "images" / f"{opts.role}.msgpack"),
+        )
     }
 
 

@@ -78,7 +78,12 @@ from numpy.typing import NDArray
 from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.geometry import Array, make_pose, rotz
 from zenoh_teleop.common.math.stats import median_p99
-from zenoh_teleop.common.sim.frame_stream import FrameStreamer, ImageStream
+from zenoh_teleop.common.sim.frame_stream import (
+    FrameStreamer,
+    ImageSink,
+    ImageStream,
+    RecordingSink,
+)
 from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
 from zenoh_teleop.common.sim.rendered_camera import (
     MIN_FEATURE_POINTS,
@@ -259,7 +264,10 @@ def _open_stream(stream: ImageStream | None) -> FrameStreamer | None:
     if stream is None or stream.stream_hz <= 0.0:
         return None
     try:
-        return FrameStreamer(stream.open(), stream.role, stream.stream_hz)
+        sink: ImageSink = stream.open()
+        if stream.record_path is not None:
+            sink = RecordingSink(sink, Path(stream.record_path))
+        return FrameStreamer(sink, stream.role, stream.stream_hz)
     except Exception as exc:
         print(f"camera worker: image stream off: {exc}", file=sys.stderr, flush=True)
         return None

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Protocol
 
 import cv2
@@ -39,7 +40,31 @@ class ImageStream(Protocol):
     @property
     def role(self) -> str: ...
 
+    @property
+    def record_path(self) -> str | None: ...
+
     def open(self) -> ImageSink: ...
+
+
+class RecordingSink:
+    """Puts to ``inner`` and appends each payload to the file at ``path`` (the payloads are
+    msgpack maps, so the file is a msgpack stream; flushed per frame, ≈ 4 kB at 10 Hz)."""
+
+    def __init__(self, inner: ImageSink, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.inner = inner
+        self._file = open(path, "ab")  # noqa: SIM115 - owned until close()
+
+    def put(self, payload: bytes) -> None:
+        self._file.write(payload)
+        self._file.flush()
+        self.inner.put(payload)
+
+    def close(self) -> None:
+        try:
+            self._file.close()
+        finally:
+            self.inner.close()
 
 
 def encode_jpeg(image: NDArray[np.uint8], quality: int = JPEG_QUALITY) -> bytes:

@@ -76,6 +76,7 @@ class ZenohImageStream:
     sid: str
     role: str
     stream_hz: float
+    record_path: str | None = None  # also append the payloads to this file (the run folder)
 
     def open(self) -> ZenohImageSink:
         return ZenohImageSink(open_session(self.net), image_key(self.sid, self.role))

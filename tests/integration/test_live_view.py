@@ -235,3 +235,60 @@ def test_the_run_with_the_view_is_stable_and_reports_its_overruns(viewed_run: Vi
     counters = json.loads(viewed_run.view_log.strip().splitlines()[-1].split("teleop view: ", 1)[1])
     assert counters["images"] > 0 and counters["states"] > 0
     assert counters["rejected"] == 0
+
+
+@pytest.fixture(scope="module")
+def exported(viewed_run: ViewedRun) -> dict[str, list[tuple[int, Any]]]:
+    """``teleop export`` of the viewed run, read back: topic -> [(log ns, decoded message)]."""
+    mcap_reader = pytest.importorskip("mcap.reader")
+    out = viewed_run.run_dir / "typed.mcap"
+    done = subprocess.run(
+        [*teleop_command(), "export", str(viewed_run.run_dir), "--mcap", str(out)],
+        capture_output=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr.decode(errors="replace")
+    messages: dict[str, list[tuple[int, Any]]] = {}
+    classes: dict[int, Any] = {}
+    with open(out, "rb") as f:
+        for schema, channel, message in mcap_reader.make_reader(f).iter_messages():
+            if schema.encoding == "protobuf":
+                if schema.id not in classes:
+                    encoded = base64.b64encode(schema.data).decode()
+                    classes[schema.id] = _message_class(schema.name, encoded)
+                decoded = classes[schema.id].FromString(message.data)
+            else:
+                decoded = json.loads(message.data)
+            messages.setdefault(channel.topic, []).append((message.log_time, decoded))
+    return messages
+
+
+def test_export_has_both_robots_transforms_images_and_the_raw_rows(
+    exported: dict[str, list[tuple[int, Any]]], viewed_run: ViewedRun
+) -> None:
+    frames = {t.child_frame_id for _, m in exported["/tf"] for t in m.transforms}
+    assert frames >= WANTED_FRAMES
+    for topic, messages in exported.items():
+        times = [ns for ns, _ in messages]
+        assert times == sorted(times), topic  # monotonic per channel
+    rows = len(exported["/master/telemetry"])
+    assert len(exported["/master/pose_est"]) == rows > 100  # one pose per telemetry row
+    for role in ("master", "slave"):
+        images = exported[f"/{role}/image"]
+        # [camera] stream_hz = 10 Hz of the node's clock over the RUN_S s run (on a loaded
+        # machine a node may run slower than the wall clock, so wall time is not the measure)
+        assert len(images) == pytest.approx(10.0 * RUN_S, rel=0.15), role
+        jpeg = np.frombuffer(images[-1][1].data, np.uint8)
+        assert cv2.imdecode(jpeg, cv2.IMREAD_UNCHANGED).shape[:2] == (HEIGHT, WIDTH)
+
+
+def test_export_layout_names_the_panels(tmp_path: Path) -> None:
+    out = tmp_path / "layout.json"
+    done = subprocess.run(
+        [*teleop_command(), "export", "--layout", str(out)], capture_output=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    text = out.read_text()
+    for panel in ('"ThreeDee"', '"Image"', '"Plot"', '"/master/image"', '"/slave/corners"'):
+        assert panel in text
