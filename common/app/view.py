@@ -116,8 +116,8 @@ class LiveView:
         self.counters = ViewCounters()
         self._clock_ns = clock_ns
         self._lock = threading.Lock()
-        self._decoders = {role: StateDecoder(sid, role) for role in ROLES}
-        self._next_state_ns = dict.fromkeys(ROLES, 0)
+        self._decoders: dict[str, StateDecoder] = {role: StateDecoder(sid, role) for role in ROLES}
+        self._next_state_ns: dict[str, int] = dict.fromkeys(ROLES, 0)
         self._delays: dict[str, float | None] = {"m2s_ms": None, "s2m_ms": None}
         self._subs = [
             *(session.declare_subscriber(state_key(sid, r), self._state_handler(r)) for r in ROLES),

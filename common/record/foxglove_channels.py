@@ -145,7 +145,7 @@ class FoxgloveChannels:
         self._g_est: dict[str, Array] = {}
 
     def close(self) -> None:
-        for channel in (
+        channels: list[Any] = [
             self.tf,
             self.delay,
             *self.pose_est.values(),
@@ -154,7 +154,8 @@ class FoxgloveChannels:
             *self.corners.values(),
             *self.wrench.values(),
             *self.status.values(),
-        ):
+        ]
+        for channel in channels:
             channel.close()
 
     # -------------------------------------------------------------- poses

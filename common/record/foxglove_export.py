@@ -10,6 +10,7 @@ order (Unix ns of the rows' ``wall``), so every channel's timestamps are monoton
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
@@ -84,7 +85,7 @@ def _image_events(path: Path, channels: FoxgloveChannels) -> Iterator[Event]:
                 if msg is None:
                     continue
                 ns = round(msg.t_wall_s * 1e9)
-                yield ns, 1, lambda msg=msg, ns=ns: channels.camera_frame(msg, ns)
+                yield ns, 1, functools.partial(channels.camera_frame, msg, ns)
         except (ValueError, msgpack.UnpackException):
             return  # a cut tail (a crash): the frames before it are kept
 
@@ -101,7 +102,7 @@ def _raw_events(node: str, path: Path, context: foxglove.Context) -> Iterator[Ev
             continue
         ns = round(float(wall[i]) * 1e9)
         row = {k: _json_safe(_plain(log.columns[k][i])) for k in keys}
-        yield ns, 2, lambda row=row, ns=ns: channel.log(row, log_time=ns)
+        yield ns, 2, functools.partial(channel.log, row, log_time=ns)
 
 
 def _plain(value: Any) -> Any:

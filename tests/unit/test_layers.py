@@ -18,7 +18,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 TOP_PACKAGES = ("common", "master", "slave", "netem")
-HEAVY = frozenset({"pybullet", "zenoh", "cv2", "matplotlib"})
+HEAVY = frozenset({"pybullet", "zenoh", "cv2", "matplotlib", "foxglove"})
 NAMESPACE = "zenoh_teleop"
 
 
