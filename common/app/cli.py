@@ -282,6 +282,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.sim_time:
             raise ConfigError("--operator needs real time: drop --sim-time")
         args.overrides = [*args.overrides, "operator.profile=live"]
+    if args.view:  # before anything is started or created
+        from zenoh_teleop.common.app.view import require_foxglove
+
+        require_foxglove()
+        if args.sim_time:
+            raise ConfigError("--view needs real time: drop --sim-time")
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     out = args.out if args.out is not None else default_run_dir(scenario.name)
     with claim_run_dir(out, force=args.force):
@@ -304,10 +310,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
             from zenoh_teleop.common.app.launcher import run_distributed
             from zenoh_teleop.common.app.operator_cli import run_foreground_operator
 
-            if args.view:
-                from zenoh_teleop.common.app.view import require_foxglove
-
-                require_foxglove()
             summary = run_distributed(
                 scenario,
                 out,

@@ -234,13 +234,14 @@ def run_view(
     context = foxglove.Context()
     cameras = camera_models(target.scenario) if target.scenario is not None else None
     channels = FoxgloveChannels(context, cameras)
+    session = open_session(target.net)  # first: a session refused (credentials) serves nothing
     try:
         server = foxglove.start_server(
             name=f"zenoh-teleop {target.sid}", host=host, port=port, context=context
         )
     except Exception as exc:  # the SDK raises its own error types for a taken port
+        session.close()
         raise ConfigError(f"--port {port}: cannot serve ws://{host}:{port}: {exc}") from None
-    session = open_session(target.net)
     view = LiveView(session, target.sid, channels)
     url = f"ws://{host}:{server.port}"
     if on_ready is not None:

@@ -292,3 +292,120 @@ def test_export_layout_names_the_panels(tmp_path: Path) -> None:
     text = out.read_text()
     for panel in ('"ThreeDee"', '"Image"', '"Plot"', '"/master/image"', '"/slave/corners"'):
         assert panel in text
+
+
+# --- a secured session: the observer identity sees everything, no credentials nothing -------
+
+
+def _put_states_and_images(session: Any, sid: str, stop: Any) -> None:
+    """The master's side of a session: state messages at ~100 Hz and an image every 10th."""
+    from zenoh_teleop.common.bilateral.messages import StateMessage, encode
+    from zenoh_teleop.common.sim.frame_stream import encode_jpeg
+    from zenoh_teleop.common.transport.image_stream import image_key
+    from zenoh_teleop.common.transport.net import state_key
+    from zenoh_teleop.common.vision.image_message import ImageMessage, encode_image_message
+
+    state_pub = session.declare_publisher(state_key(sid, "master"))
+    image_pub = session.declare_publisher(image_key(sid, "master"))
+    jpeg = encode_jpeg(np.full((HEIGHT, WIDTH), 128, np.uint8))
+    g = np.eye(4)
+    g[2, 3] = 1.5
+    seq = 0
+    while not stop.wait(0.01):  # a producer's pacing, not a wait for a condition
+        v = np.array([0.0, 0.0, 1.5])
+        z = np.zeros(3)
+        now = time.time()
+        state_pub.put(encode(StateMessage(sid, "master", seq, now, 0.01 * seq, v, z, z, z, z, z)))
+        if seq % 10 == 0:
+            image = ImageMessage(
+                "master", now, 0.01 * seq, WIDTH, HEIGHT, g, np.arange(0), np.zeros((0, 2)), jpeg
+            )
+            image_pub.put(encode_image_message(image))
+        seq += 1
+
+
+@pytest.fixture(scope="module")
+def secure_net(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    import threading
+
+    from zenoh_teleop.common.transport.net import NetConfig, open_session
+    from zenoh_teleop.common.transport.security import SecureSetupConfig, write_secure_setup
+
+    tmp = tmp_path_factory.mktemp("secure-view")
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    files = write_secure_setup(
+        SecureSetupConfig(sid="secview", out_dir=tmp / "sec", router_listen=(endpoint,))
+    )
+    router = open_session(
+        NetConfig(mode="router", listen=(endpoint,), config_file=str(files.router_config))
+    )
+    master = open_session(
+        NetConfig(mode="client", config_file=str(files.client_configs["master"])), 1.42
+    )
+    stop = threading.Event()
+    producer = threading.Thread(target=_put_states_and_images, args=(master, "secview", stop))
+    producer.start()
+    try:
+        yield files, tmp
+    finally:
+        stop.set()
+        producer.join(10)
+        master.close()
+        router.close()
+
+
+def _start_view(tmp: Path, config: Path, port: int, name: str) -> subprocess.Popen[bytes]:
+    cmd = [
+        *teleop_command(), "view", "--sid", "secview", "--mode", "client",
+        "--zenoh-config", str(config), "--port", str(port),
+    ]  # fmt: skip
+    with open(tmp / f"{name}.out", "wb") as out:
+        return subprocess.Popen(
+            cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )  # fmt: skip
+
+
+def test_the_observer_identity_views_a_secured_session(secure_net: Any) -> None:
+    files, tmp = secure_net
+    port = free_tcp_port()
+    view = _start_view(tmp, files.client_configs["observer"], port, "observer")
+    try:
+
+        async def watch() -> Received:
+            got = Received()
+            deadline = time.monotonic() + 60
+            while not got.messages.get("/master/image") and time.monotonic() < deadline:
+                got = await _watch(f"ws://127.0.0.1:{port}", min(deadline, time.monotonic() + 5))
+            return got
+
+        got = asyncio.run(watch())
+    finally:
+        _kill_group(view)
+    assert "master/camera" in _frames(got) and "master/camera_est" in _frames(got)
+    jpeg = np.frombuffer(got.messages["/master/image"][-1].data, np.uint8)
+    assert cv2.imdecode(jpeg, cv2.IMREAD_UNCHANGED).shape[:2] == (HEIGHT, WIDTH)
+
+
+def test_without_credentials_the_view_gets_nothing(secure_net: Any) -> None:
+    files, tmp = secure_net
+    lines = [
+        line
+        for line in files.client_configs["observer"].read_text().splitlines()
+        if not line.startswith("//")
+    ]
+    config = json.loads("\n".join(lines))
+    config.get("transport", {}).get("auth", {}).pop("usrpwd", None)
+    bare = tmp / "no-credentials.json5"
+    bare.write_text(json.dumps(config))
+    port = free_tcp_port()
+    view = _start_view(tmp, bare, port, "bare")
+    try:
+        rc = view.wait(timeout=60)
+    finally:
+        _kill_group(view)
+    out = (tmp / "bare.out").read_text()
+    assert rc == 2, out
+    assert "network error" in out and "Traceback" not in out
+    with pytest.raises(OSError):  # nothing was ever served
+        asyncio.run(_watch(f"ws://127.0.0.1:{port}", time.monotonic()))
