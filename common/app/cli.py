@@ -261,6 +261,12 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="live operator: input-to-applied latency and feedback rate vs bare Zenoh",
     )
+    bench.add_argument(
+        "--view",
+        action="store_true",
+        help="live view: loop overruns with and without it and the image stream, "
+        "state-to-WebSocket latency (needs the view extra)",
+    )
     bench.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
     bench.add_argument(
         "--scheduler",
@@ -609,6 +615,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from zenoh_teleop.common.app.bench_memory import bench_memory
 
         print(json.dumps({"memory": bench_memory(args.seconds)}, indent=2))
+        return ExitCode.OK
+    if args.view:  # two real-time runs with a client; not part of "all benchmarks"
+        from zenoh_teleop.common.app.bench_view import bench_view
+        from zenoh_teleop.common.app.view import require_foxglove
+
+        require_foxglove()
+        print(json.dumps({"view": bench_view(args.seconds)}, indent=2))
         return ExitCode.OK
     if args.operator:  # its own run of master, slave and link; not part of "all benchmarks"
         from zenoh_teleop.common.app.bench_operator import bench_operator

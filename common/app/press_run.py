@@ -182,6 +182,7 @@ def plot_press_run(run_dir: Path) -> list[Path]:
     import json
 
     from zenoh_teleop.common.record.press_plots import plot_press
+    from zenoh_teleop.common.record.run_caption import read_run_caption
 
     log = read_telemetry(Path(run_dir) / "telemetry" / "arm.msgpack")
     summary = json.loads((Path(run_dir) / "summary.json").read_text())
@@ -191,6 +192,7 @@ def plot_press_run(run_dir: Path) -> list[Path]:
             {label: log},
             summary["arm"]["press_target_force_n"],
             Path(run_dir) / "plots" / "press.png",
+            read_run_caption(Path(run_dir)),
         )
     ]
 
@@ -211,6 +213,7 @@ def plot_press_sweep(rows: Sequence[Mapping[str, Any]], sweep_dir: Path) -> Path
     labelled with its grid values (read from the kept runs ``runs/<point_id>``)."""
     from zenoh_teleop.common.app.sweep import format_value
     from zenoh_teleop.common.record.press_plots import plot_press
+    from zenoh_teleop.common.record.run_caption import read_run_caption
 
     logs, target = {}, math.nan
     for row in rows:
@@ -222,7 +225,11 @@ def plot_press_sweep(rows: Sequence[Mapping[str, Any]], sweep_dir: Path) -> Path
         label = ", ".join(f"{k}={format_value(v)}" for k, v in grid.items()) or str(row["index"])
         logs[label] = read_telemetry(path)
         target = _float(row.get("arm_press_target_force_n"), target)
-    return plot_press(logs, target, sweep_dir / "plots" / "press_force.png")
+    caption = f"sweep {Path(sweep_dir).resolve().name}"
+    if logs:  # the grid varies; the scenario, law and delays are the first point's
+        first = sweep_dir / "runs" / str(next(iter(rows))["point_id"])
+        caption = f"{read_run_caption(first)} · {caption}"
+    return plot_press(logs, target, sweep_dir / "plots" / "press_force.png", caption)
 
 
 def _float(value: Any, default: float) -> float:

@@ -64,6 +64,7 @@ from zenoh_teleop.common.config import (
     Scenario,
     apply_overrides,
     build_scenario,
+    load_scenario,
     load_scenario_data,
     parse_override,
 )
@@ -878,9 +879,14 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     if not args.no_plots and report.rows and press:
         print(plot_press_sweep(report.rows, out))
     elif not args.no_plots and report.rows:
+        from zenoh_teleop.common.record.run_caption import run_caption
         from zenoh_teleop.common.record.sweep_plots import plot_stability_maps
 
-        for path in plot_stability_maps(report.rows, plan.axes, out / "plots", plan.scenario_name):
+        base = load_scenario(plan.scenario_arg, list(plan.base_overrides), plan.duration_s)
+        caption = f"base {run_caption(base, out)}"
+        for path in plot_stability_maps(
+            report.rows, plan.axes, out / "plots", plan.scenario_name, caption
+        ):
             print(path)
     counts = {v: sum(1 for r in report.rows if r.get("verdict") == v) for v in _VERDICTS}
     print(

@@ -140,7 +140,8 @@ class LiveView:
                 self.counters.forwarded_states += 1
                 self.counters.last_state_ns[role] = now
             self.channels.estimate(role, pose_from_rotvec(msg.p, msg.zeta), now)
-            wrench = {"f": msg.f.tolist(), "tau": msg.tau.tolist()}
+            # t_state_s (the node's send time, s) lets a client measure state -> WebSocket
+            wrench = {"f": msg.f.tolist(), "tau": msg.tau.tolist(), "t_state_s": [msg.t]}
             self.channels.wrenches(role, wrench, now)
 
         return on_state

@@ -21,7 +21,11 @@ from zenoh_teleop.common.record.telemetry import TelemetryLog
 
 
 def plot_tool_paths(
-    paths: Mapping[str, np.ndarray], human: Mapping[str, Any], d_ref_m: float, out: Path
+    paths: Mapping[str, np.ndarray],
+    human: Mapping[str, Any],
+    d_ref_m: float,
+    out: Path,
+    caption: str = "",
 ) -> Path:
     """``paths``: label -> (n, 3) tool positions (world, m); ``human``: the ``[human]`` table."""
     fig = _figure((10.0, 4.5))
@@ -47,10 +51,10 @@ def plot_tool_paths(
     for ax_ in (side, top):
         ax_.grid(True, alpha=0.3)
         ax_.legend(loc="best", fontsize=7)
-    return _save(fig, out)
+    return _save(fig, out, "Tool path around the human's forearm", caption)
 
 
-def plot_run_tool_path(run_dir: Path, slave: TelemetryLog) -> Path | None:
+def plot_run_tool_path(run_dir: Path, slave: TelemetryLog, caption: str = "") -> Path | None:
     """``plots/tool_path.png`` of an arm run with a human (None otherwise)."""
     config_path = Path(run_dir) / "config.toml"
     tool = slave.columns.get("tool_p_w")
@@ -65,4 +69,5 @@ def plot_run_tool_path(run_dir: Path, slave: TelemetryLog) -> Path | None:
     if avoidance.get("enabled"):
         label += f", K = {avoidance['gain_per_s']:g} 1/s"
     out = Path(run_dir) / "plots" / "tool_path.png"
-    return plot_tool_paths({label: np.asarray(tool, dtype=float)}, human, avoidance["d_ref_m"], out)
+    tool_p = np.asarray(tool, dtype=float)
+    return plot_tool_paths({label: tool_p}, human, avoidance["d_ref_m"], out, caption)

@@ -63,6 +63,21 @@ def draw_overlay(
     return rgb
 
 
+def with_caption(rgb: NDArray[np.uint8], lines: Sequence[str]) -> NDArray[np.uint8]:
+    """``rgb`` with a dark band below it holding ``lines`` of text (OpenCV Hershey font)."""
+    line_h = 14
+    band = np.full((line_h * len(lines) + 6, rgb.shape[1], 3), 24, dtype=np.uint8)
+    for k, text in enumerate(lines):
+        cv2.putText(
+            band, text, (4, line_h * (k + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
+            (235, 235, 235), 1, cv2.LINE_AA,
+        )  # fmt: skip
+    return np.vstack([rgb, band])
+
+
+LEGEND = "green +: detected  red o: predicted"
+
+
 def save_snapshots(images: Sequence[NDArray], path: str | Path) -> Path:
     """Write up to 4 frames of one size as one PNG (a row, or 2x2 for four); returns the path.
 

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from zenoh_teleop.common.record.run_caption import read_run_caption
 from zenoh_teleop.common.record.telemetry import TelemetryLog, read_telemetry
 
 if TYPE_CHECKING:
@@ -29,6 +30,9 @@ _COLORS = {"master": "tab:blue", "slave": "tab:orange"}
 _TRUE_COLORS = {"master": "midnightblue", "slave": "saddlebrown"}
 _AXES = "xyz"
 _MAX_BINS = 80
+# Smallest y span drawn per unit: a near-constant series (an axis that does not move) is
+# shown flat in a readable range, not autoscaled into its numerical noise.
+_MIN_SPAN = {"m": 0.02, "rad": 0.02, "N": 0.5, "N m": 0.05}
 
 
 def _figure(figsize: tuple[float, float]) -> Figure:
@@ -40,10 +44,14 @@ def _figure(figsize: tuple[float, float]) -> Figure:
     return fig
 
 
-def _save(fig: Figure, out: Path) -> Path:
+def _save(fig: Figure, out: Path, title: str, caption: str) -> Path:
+    """Title the figure (``title``, then the run's ``caption`` line) and write the PNG with
+    both in its ``Title`` metadata."""
+    fig.suptitle(f"{title}\n{caption}" if caption else title)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=DPI)
+    full = f"{title} | {caption}" if caption else title
+    fig.savefig(out, dpi=DPI, metadata={"Title": full})
     fig.clear()  # no pyplot registry holds it; clearing frees the artists at once
     return out
 
@@ -57,6 +65,14 @@ def _series(log: TelemetryLog, name: str, axis: int) -> tuple[np.ndarray, np.nda
     if values.dtype == object:
         return None
     return t, values[:, axis]
+
+
+def _keep_min_span(ax: Axes, min_span: float) -> None:
+    """Widen the y range around its centre to at least ``min_span`` (data units)."""
+    lo, hi = ax.get_ylim()
+    if hi - lo < min_span:
+        mid = 0.5 * (lo + hi)
+        ax.set_ylim(mid - 0.5 * min_span, mid + 0.5 * min_span)
 
 
 def _no_data(ax: Axes, text: str = "no data") -> None:
@@ -97,6 +113,8 @@ def _grid_of_vectors(
                     plotted = True
             if not plotted:
                 _no_data(ax)
+            else:
+                _keep_min_span(ax, _MIN_SPAN.get(unit, 0.0))
             sub = symbol.rpartition("_")[2] if "_" in symbol else ""
             base = symbol.partition("_")[0]
             index = f"{sub},{_AXES[a]}" if sub else _AXES[a]
@@ -114,7 +132,7 @@ def _grid_of_vectors(
         fig.legend(handles, labels, loc="outside lower center", ncols=min(4, len(labels)))
 
 
-def plot_poses(master: TelemetryLog, slave: TelemetryLog, out: Path) -> Path:
+def plot_poses(master: TelemetryLog, slave: TelemetryLog, out: Path, caption: str = "") -> Path:
     """Relative pose ``g_co`` of master and slave: p_co x, y, z (m) and zeta_co x, y, z (rad).
 
     Estimates are solid, ground truth dashed and thin. Returns ``out`` (PNG, 150 dpi).
@@ -126,24 +144,32 @@ def plot_poses(master: TelemetryLog, slave: TelemetryLog, out: Path) -> Path:
         [("p_co", "p_co", "m"), ("zeta_co", r"\zeta_co", "rad")],
         truth=True,
     )
-    fig.suptitle("Relative pose of the target in each camera frame: estimate vs truth")
-    return _save(fig, out)
+    title = "Relative pose of the target in each camera frame: estimate vs truth"
+    return _save(fig, out, title, caption)
 
 
-def plot_forces(master: TelemetryLog, slave: TelemetryLog, out: Path) -> Path:
-    """Operator wrench (master ``f_ext``, ``tau_ext``) vs environment wrench (slave), per axis."""
+def plot_forces(master: TelemetryLog, slave: TelemetryLog, out: Path, caption: str = "") -> Path:
+    """Operator wrench f_op (master ``f_ext``, ``tau_ext``) vs environment wrench f_en (slave),
+    per axis, as paper A's Fig. 4; both are the external wrench on that robot in its camera
+    frame, so in a steady contact f_en ≈ −f_op."""
     fig = _figure((12.0, 6.5))
     _grid_of_vectors(
         fig,
-        [("master", "operator (master)", master), ("slave", "environment (slave)", slave)],
+        [
+            ("master", "f_op: operator on the master", master),
+            ("slave", "f_en: environment on the slave", slave),
+        ],
         [("f_ext", "f", "N"), ("tau_ext", r"\tau", "N m")],
         truth=False,
     )
-    fig.suptitle("External wrench: operator on the master vs environment on the slave")
-    return _save(fig, out)
+    title = (
+        "External wrench f_op (operator, master) vs f_en (environment, slave); sign: the wrench "
+        "on each robot in its camera frame, at rest in contact f_en ≈ −f_op"
+    )
+    return _save(fig, out, title, caption)
 
 
-def plot_link_delay(delays_ms: Mapping[str, np.ndarray], out: Path) -> Path:
+def plot_link_delay(delays_ms: Mapping[str, np.ndarray], out: Path, caption: str = "") -> Path:
     """Histogram of one-way delay per direction (ms; non-finite samples are dropped)."""
     directions = list(delays_ms) or ["(no direction)"]
     fig = _figure((5.0 * len(directions), 4.0))
@@ -171,8 +197,7 @@ def plot_link_delay(delays_ms: Mapping[str, np.ndarray], out: Path) -> Path:
         ax.axvline(median, color="k", lw=1.2, label=f"median {median:.1f} ms")
         ax.axvline(p99, color="tab:red", lw=1.2, ls="--", label=f"p99 {p99:.1f} ms")
         ax.legend(loc="best")
-    fig.suptitle("Link delay seen by the receiver (per control period)")
-    return _save(fig, out)
+    return _save(fig, out, "Link delay seen by the receiver (per control period)", caption)
 
 
 def _peer_delay_ms(log: TelemetryLog) -> np.ndarray:
@@ -197,12 +222,13 @@ def plot_run(run_dir: Path) -> list[Path]:
         "master → slave": _peer_delay_ms(slave),
         "slave → master": _peer_delay_ms(master),
     }
+    caption = read_run_caption(run_dir)
     paths = [
-        plot_poses(master, slave, plots / "poses.png"),
-        plot_forces(master, slave, plots / "forces.png"),
-        plot_link_delay(delays, plots / "link_delay.png"),
+        plot_poses(master, slave, plots / "poses.png", caption),
+        plot_forces(master, slave, plots / "forces.png", caption),
+        plot_link_delay(delays, plots / "link_delay.png", caption),
     ]
     from zenoh_teleop.common.record.avoidance_plots import plot_run_tool_path
 
-    tool_path = plot_run_tool_path(run_dir, slave)  # arm runs with a human: paper B Fig. 7
+    tool_path = plot_run_tool_path(run_dir, slave, caption)  # arm runs with a human: paper B Fig. 7
     return paths if tool_path is None else [*paths, tool_path]

@@ -19,7 +19,9 @@ from zenoh_teleop.common.record.telemetry import TelemetryLog
 _SMOOTH = 10  # rows of the moving average on the moment (the F/T noise hides it otherwise)
 
 
-def plot_press(logs: Mapping[str, TelemetryLog], target_n: float, out: Path) -> Path:
+def plot_press(
+    logs: Mapping[str, TelemetryLog], target_n: float, out: Path, caption: str = ""
+) -> Path:
     """Normal force (top, with the target) and contact moment components (bottom, moving
     average over ``_SMOOTH`` rows, 0.1 s at 100 Hz) of each run."""
     fig = _figure((8.0, 6.0))
@@ -41,4 +43,4 @@ def plot_press(logs: Mapping[str, TelemetryLog], target_n: float, out: Path) -> 
     ax_m.legend(loc="best")
     for ax in (ax_f, ax_m):
         ax.grid(True, alpha=0.3)
-    return _save(fig, out)
+    return _save(fig, out, "Press task: normal force and contact moment vs time", caption)

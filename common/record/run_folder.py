@@ -50,9 +50,22 @@ def write_camera_pictures(out: Path, role: str, snapshots: Sequence[Any]) -> Pat
     points drawn over them; None when the node kept no frame (analytic camera)."""
     if not snapshots:
         return None
-    from zenoh_teleop.common.record.camera_pictures import draw_overlay, save_snapshots
+    from zenoh_teleop.common.record.camera_pictures import (
+        LEGEND,
+        draw_overlay,
+        save_snapshots,
+        with_caption,
+    )
+    from zenoh_teleop.common.record.run_caption import add_png_title, read_run_caption
 
-    images = [draw_overlay(s.image, s.detected_px, s.predicted_px) for s in snapshots]
+    images = [
+        with_caption(
+            draw_overlay(s.image, s.detected_px, s.predicted_px),
+            [f"{role} camera, t = {s.t_s:.1f} s", LEGEND],
+        )
+        for s in snapshots
+    ]
     path = out / "plots" / f"camera_{role}.png"
     save_snapshots(images, path)
+    add_png_title(path, f"{role} camera frames | {read_run_caption(out)}")
     return path

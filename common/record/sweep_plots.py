@@ -205,18 +205,23 @@ def plot_stability_map(
     out: Path,
     title: str,
     fixed: Mapping[str, Any] | None = None,
+    caption: str = "",
 ) -> Path:
-    """One map of the rows whose values match ``fixed``; x (and y) are grid axes. PNG path."""
+    """One map of the rows whose values match ``fixed``; x (and y) are grid axes. PNG path.
+
+    ``caption``: the sweep's base scenario, law, delays and folder (a line under the title
+    and the PNG's ``Title`` metadata)."""
     state, rmse, growth = _cells(rows, x, y, fixed or {})
     fig = _figure(*state.shape[::-1])
     ax = fig.subplots()
     _draw(ax, state, rmse, x, y)
     contour = y is not None and y.numeric and _theory_contour(ax, growth)
-    ax.set_title(f"{title}\n(numbers: tracking RMSE [m])", fontsize=9)
+    under = f"\n{caption}" if caption else ""
+    ax.set_title(f"{title}{under}\n(numbers: tracking RMSE [m])", fontsize=9)
     _legend(fig, contour)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=DPI)
+    fig.savefig(out, dpi=DPI, metadata={"Title": f"{title} | {caption}" if caption else title})
     fig.clear()
     return out
 
@@ -226,6 +231,7 @@ def plot_stability_maps(
     axes: Sequence[GridAxis],
     out_dir: Path,
     scenario: str,
+    caption: str = "",
 ) -> list[Path]:
     """Every stability map of a sweep (layout in the module docstring); [] if none fits.
 
@@ -240,7 +246,11 @@ def plot_stability_maps(
     base = f"{scenario}: stability" + (f" ({const})" if const else "")
     paths: list[Path] = []
     if not layout.split:
-        paths.append(plot_stability_map(rows, layout.x, layout.y, out_dir / "stability.png", base))
+        paths.append(
+            plot_stability_map(
+                rows, layout.x, layout.y, out_dir / "stability.png", base, caption=caption
+            )
+        )
     combos = itertools.product(*(a.values for a in layout.split)) if layout.split else ()
     for combo in combos:
         fixed = {a.key: v for a, v in zip(layout.split, combo, strict=True)}
@@ -254,10 +264,13 @@ def plot_stability_maps(
                 out_dir / f"stability_{name}.png",
                 f"{base}, {where}",
                 fixed,
+                caption,
             )
         )
     if layout.overview_y is not None:
         paths.append(
-            plot_stability_map(rows, layout.x, layout.overview_y, out_dir / "stability.png", base)
+            plot_stability_map(
+                rows, layout.x, layout.overview_y, out_dir / "stability.png", base, caption=caption
+            )
         )
     return paths
