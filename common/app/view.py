@@ -6,9 +6,10 @@ never publishes on Zenoh, and logs what arrives on the channels of
 ``ws://127.0.0.1:8765``). In a secured session it joins with the ``observer`` identity's
 Zenoh config (``--zenoh-config``), whose ACL lets it subscribe and nothing else.
 
-Rates: the 500 Hz state streams are decoded in full (a bad message is counted and dropped)
-and forwarded at most every ``STATE_PERIOD_S``; images as they come (``[camera] stream_hz``);
-statuses at ~2 Hz. Zenoh callbacks never block: a foxglove-sdk log call only queues.
+Rates: of the 500 Hz state streams, the first message after each ``STATE_PERIOD_S`` is
+decoded (a bad one is counted and dropped, and the next one tried) and forwarded, the others
+are counted only; images as they come (``[camera] stream_hz``); statuses at ~2 Hz. Zenoh
+callbacks never block: a foxglove-sdk log call only queues.
 """
 
 from __future__ import annotations
@@ -127,21 +128,23 @@ class LiveView:
 
     def _state_handler(self, role: str) -> Callable[[zenoh.Sample], None]:
         def on_state(sample: zenoh.Sample) -> None:
+            # decode only what is forwarded: the view shares the cores with the control loops
             now = self._clock_ns()
+            with self._lock:
+                self.counters.states += 1
+                if now < self._next_state_ns[role]:
+                    return
             msg = self._decoders[role].decode(sample.payload.to_bytes(), now * 1e-9)
             with self._lock:
                 if msg is None:
                     self.counters.rejected += 1
-                    return
-                self.counters.states += 1
-                if now < self._next_state_ns[role]:
                     return
                 self._next_state_ns[role] = now + int(STATE_PERIOD_S * 1e9)
                 self.counters.forwarded_states += 1
                 self.counters.last_state_ns[role] = now
             self.channels.estimate(role, pose_from_rotvec(msg.p, msg.zeta), now)
             # t_state_s (the node's send time, s) lets a client measure state -> WebSocket
-            wrench = {"f": msg.f.tolist(), "tau": msg.tau.tolist(), "t_state_s": [msg.t]}
+            wrench = {"f_ext": msg.f.tolist(), "tau_ext": msg.tau.tolist(), "t_state_s": [msg.t]}
             self.channels.wrenches(role, wrench, now)
 
         return on_state

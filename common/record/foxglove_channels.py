@@ -19,7 +19,7 @@ topic                             schema                        what
 ``/<role>/image``                 ``foxglove.CompressedImage``  the camera's grey JPEG
 ``/<role>/corners``               ``foxglove.ImageAnnotations`` detected (green) and predicted
                                                                 from the estimate (red) points, px
-``/<role>/wrench``                JSON                          external ``f`` (N), ``tau`` (N m):
+``/<role>/wrench``                JSON                          ``f_ext`` (N), ``tau_ext`` (N m):
                                                                 the operator's on the master, the
                                                                 environment's on the slave;
                                                                 control ``f_ctrl``, ``tau_ctrl``

@@ -163,8 +163,8 @@ def layout() -> fl.Layout:
         config=fl.ThreeDeeConfig(follow_tf="world"),
     )
     forces = plot(
-        "force z: operator on master (f_op) vs environment on slave (f_en), N",
-        [("/master/wrench.f_ext[2]", "f_op z"), ("/slave/wrench.f_ext[2]", "f_en z")],
+        "force z on each robot: operator on master (f_op), environment on slave (−f_en), N",
+        [("/master/wrench.f_ext[2]", "f_op z"), ("/slave/wrench.f_ext[2]", "−f_en z")],
     )
     delays = plot(
         "link delay per direction, ms",

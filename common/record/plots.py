@@ -149,22 +149,28 @@ def plot_poses(master: TelemetryLog, slave: TelemetryLog, out: Path, caption: st
 
 
 def plot_forces(master: TelemetryLog, slave: TelemetryLog, out: Path, caption: str = "") -> Path:
-    """Operator wrench f_op (master ``f_ext``, ``tau_ext``) vs environment wrench f_en (slave),
-    per axis, as paper A's Fig. 4; both are the external wrench on that robot in its camera
-    frame, so in a steady contact f_en ≈ −f_op."""
+    """The operator's wrench f_op (master ``f_ext``, ``tau_ext``) against f_en, the wrench the
+    slave exerts on the environment (``−f_ext`` of the slave), per axis, as paper A's Fig. 4:
+    in a steady contact f_en = f_op (Corollaries 1, 3). Camera frame of each robot."""
+    cols = slave.columns
+    on_environment = {
+        k: -np.asarray(cols[k], dtype=float) for k in ("f_ext", "tau_ext") if k in cols
+    }
+    slave_en = TelemetryLog(slave.header, {**cols, **on_environment}, slave.events, slave.truncated)
     fig = _figure((12.0, 6.5))
     _grid_of_vectors(
         fig,
         [
             ("master", "f_op: operator on the master", master),
-            ("slave", "f_en: environment on the slave", slave),
+            ("slave", "f_en: slave on the environment", slave_en),
         ],
         [("f_ext", "f", "N"), ("tau_ext", r"\tau", "N m")],
         truth=False,
     )
     title = (
-        "External wrench f_op (operator, master) vs f_en (environment, slave); sign: the wrench "
-        "on each robot in its camera frame, at rest in contact f_en ≈ −f_op"
+        "Operator wrench f_op vs environment wrench f_en (paper A Fig. 4)\n"
+        "sign: f_op acts on the master; f_en is the slave's on the environment "
+        "(= −force on the slave), so at rest in contact f_en = f_op"
     )
     return _save(fig, out, title, caption)
 
