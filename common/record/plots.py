@@ -153,9 +153,8 @@ def plot_forces(master: TelemetryLog, slave: TelemetryLog, out: Path, caption: s
     slave exerts on the environment (``−f_ext`` of the slave), per axis, as paper A's Fig. 4:
     in a steady contact f_en = f_op (Corollaries 1, 3). Camera frame of each robot."""
     cols = slave.columns
-    on_environment = {
-        k: -np.asarray(cols[k], dtype=float) for k in ("f_ext", "tau_ext") if k in cols
-    }
+    wrench_keys: tuple[str, ...] = ("f_ext", "tau_ext")
+    on_environment = {k: -np.asarray(cols[k], dtype=float) for k in wrench_keys if k in cols}
     slave_en = TelemetryLog(slave.header, {**cols, **on_environment}, slave.events, slave.truncated)
     fig = _figure((12.0, 6.5))
     _grid_of_vectors(
