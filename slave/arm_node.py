@@ -32,10 +32,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from zenoh_teleop.common.arm.arm_view_message import ArmViewMessage, encode_arm_view
 from zenoh_teleop.common.arm.controller import (
     ArmCommand,
     ArmController,
@@ -54,6 +55,7 @@ from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import ConfigError, Scenario
 from zenoh_teleop.common.math.geometry import Array, rotx
 from zenoh_teleop.common.math.quaternion import quat_from_matrix
+from zenoh_teleop.common.math.sampling import DueGate
 from zenoh_teleop.common.node.base import (
     CameraSnapshot,
     EndpointNode,
@@ -128,6 +130,8 @@ class ArmWorldLike(ArmSensing, Protocol):
 
     def surface_pose(self) -> Array: ...
 
+    def link_positions(self) -> Array: ...
+
     def settle(self) -> None: ...
 
     def set_joint_torques(self, tau: Array) -> None: ...
@@ -196,6 +200,7 @@ class ArmSlaveNode(EndpointNode):
             self._own,
         )
         self.last_command: ArmCommand | None = None
+        self._view_gate: DueGate | None = None
         self._external = Wrench(np.zeros(3), np.zeros(3))
 
     @property
@@ -217,6 +222,30 @@ class ArmSlaveNode(EndpointNode):
     def side_inputs(self) -> Mapping[str, Callable[[object, float], object]]:
         """Streams besides the peer's state this node takes (``teleop/<sid>/<name>``)."""
         return {"human": self.human.deliver}
+
+    def stream_view(self, stream_hz: float) -> None:
+        """Put the arm's frames for viewers on ``slave/arm`` at ``stream_hz`` (Hz of the node's
+        clock; :mod:`zenoh_teleop.common.arm.arm_view_message`)."""
+        self._view_gate = DueGate(stream_hz)
+
+    def side_outputs(self) -> Mapping[str, Callable[[], bytes | None]]:
+        return {} if self._view_gate is None else {"slave/arm": self._view_payload}
+
+    def _view_payload(self) -> bytes | None:
+        cmd, gate = self.last_command, self._view_gate
+        if cmd is None or gate is None or not gate.take(self.t_s):
+            return None
+        w = self.world
+        return encode_arm_view(
+            ArmViewMessage(
+                t_wall_s=self._wall(),
+                t_sim_s=self.t_s,
+                g_w_tool=w.tool_pose(),
+                g_w_surface_est=cmd.g_wo,
+                g_w_surface_true=w.surface_pose(),
+                links_p_w=w.link_positions(),
+            )
+        )
 
     def _channel_state(self, g_wo: Array, cmd: ArmCommand | None) -> RobotState:
         """Channel coordinates of the compliant frame (the home pose before the first tick)."""
@@ -303,14 +332,19 @@ def build_arm_slave(
     sid: str,
     wall_clock: Callable[[], float],
     telemetry: TelemetrySink | None = None,
+    image_stream: Any = None,
 ) -> ArmSlaveNode:
-    """The arm slave of a scenario with ``[robot] slave = "arm"``."""
+    """The arm slave of a scenario with ``[robot] slave = "arm"``; with an ``image_stream``
+    (real time: its ``stream_hz``) it also streams its frames for viewers."""
     from zenoh_teleop.common.sim.arm import ArmWorld
 
     spec = arm_world_spec(scenario)
     world = ArmWorld(spec, np.random.default_rng([scenario.run.seed, 4]))
     try:
-        return ArmSlaveNode(sid, scenario, world, wall_clock, telemetry)
+        node = ArmSlaveNode(sid, scenario, world, wall_clock, telemetry)
+        if image_stream is not None and image_stream.stream_hz > 0:
+            node.stream_view(image_stream.stream_hz)
+        return node
     except Exception:
         world.close()
         raise

@@ -20,7 +20,8 @@ def build_role(
 ) -> EndpointNode:
     """Build the master or the slave node of a scenario (``[robot] slave``: quadrotor or arm).
 
-    ``image_stream``: where the quadrotor nodes' cameras stream for viewers (real time)."""
+    ``image_stream``: where the nodes' cameras stream for viewers (real time; the arm slave
+    streams its frames at its rate)."""
     if role == "master":
         from zenoh_teleop.master.node import build_master
 
@@ -28,7 +29,7 @@ def build_role(
     if role == "slave" and scenario.robot.slave == "arm":
         from zenoh_teleop.slave.arm_node import build_arm_slave
 
-        return build_arm_slave(scenario, sid, wall_clock, telemetry)
+        return build_arm_slave(scenario, sid, wall_clock, telemetry, image_stream)
     if role == "slave":
         from zenoh_teleop.slave.node import build_slave
 

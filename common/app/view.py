@@ -1,6 +1,7 @@
 """``teleop view``: a read-only Zenoh observer that serves a Foxglove live WebSocket.
 
-It subscribes to a session's keys (``<role>/state``, ``<role>/image``, ``status/<role>``),
+It subscribes to a session's keys (``<role>/state``, ``<role>/image``, ``status/<role>``; in
+the arm scenarios ``slave/arm`` and ``human``),
 never publishes on Zenoh, and logs what arrives on the channels of
 :mod:`common.record.foxglove_channels` to a foxglove-sdk WebSocket server (default
 ``ws://127.0.0.1:8765``). In a secured session it joins with the ``observer`` identity's
@@ -25,12 +26,14 @@ from typing import Any
 
 import zenoh
 
+from zenoh_teleop.common.arm.arm_view_message import decode_arm_view
+from zenoh_teleop.common.arm.human_stream import HumanInput
 from zenoh_teleop.common.bilateral.messages import ROLES, StateDecoder
 from zenoh_teleop.common.config import ConfigError, Scenario, load_scenario
 from zenoh_teleop.common.math.geometry import pose_from_rotvec
 from zenoh_teleop.common.runtime.realtime import status_key
 from zenoh_teleop.common.transport.image_stream import image_key
-from zenoh_teleop.common.transport.net import NetConfig, open_session, state_key
+from zenoh_teleop.common.transport.net import NetConfig, human_key, open_session, state_key
 from zenoh_teleop.common.vision.image_message import decode_image_message
 
 STATE_PERIOD_S = 0.02  # forward the states at 50 Hz: Foxglove draws at its frame rate
@@ -96,6 +99,8 @@ class ViewCounters:
     statuses: int = 0
     rejected: int = 0
     forwarded_states: int = 0
+    arm_frames: int = 0
+    humans: int = 0
     last_state_ns: dict[str, int] = field(default_factory=dict)
 
 
@@ -123,6 +128,8 @@ class LiveView:
         self._subs = [
             *(session.declare_subscriber(state_key(sid, r), self._state_handler(r)) for r in ROLES),
             *(session.declare_subscriber(image_key(sid, r), self._on_image) for r in ROLES),
+            session.declare_subscriber(f"teleop/{sid}/slave/arm", self._on_arm),
+            session.declare_subscriber(human_key(sid), self._on_human),
             session.declare_subscriber(status_key(sid, "*"), self._on_status),
         ]
 
@@ -142,7 +149,8 @@ class LiveView:
                 self._next_state_ns[role] = now + int(STATE_PERIOD_S * 1e9)
                 self.counters.forwarded_states += 1
                 self.counters.last_state_ns[role] = now
-            self.channels.estimate(role, pose_from_rotvec(msg.p, msg.zeta), now)
+            if not (role == "slave" and self.counters.arm_frames):  # the arm's are channel form
+                self.channels.estimate(role, pose_from_rotvec(msg.p, msg.zeta), now)
             # t_state_s (the node's send time, s) lets a client measure state -> WebSocket
             wrench = {"f_ext": msg.f.tolist(), "tau_ext": msg.tau.tolist(), "t_state_s": [msg.t]}
             self.channels.wrenches(role, wrench, now)
@@ -157,6 +165,25 @@ class LiveView:
                 return
             self.counters.images += 1
         self.channels.camera_frame(msg, self._clock_ns())
+
+    def _on_arm(self, sample: zenoh.Sample) -> None:
+        msg = decode_arm_view(sample.payload.to_bytes())
+        with self._lock:
+            if msg is None:
+                self.counters.rejected += 1
+                return
+            self.counters.arm_frames += 1
+        self.channels.arm(msg, self._clock_ns())
+
+    def _on_human(self, sample: zenoh.Sample) -> None:
+        human = HumanInput()
+        accepted = human.deliver(sample.payload.to_bytes(), 0.0)
+        with self._lock:
+            if not accepted:
+                self.counters.rejected += 1
+                return
+            self.counters.humans += 1
+        self.channels.human_capsules(human.capsules(), self._clock_ns())
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:

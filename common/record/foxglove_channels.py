@@ -46,10 +46,12 @@ from foxglove.channels import (
     FrameTransformsChannel,
     ImageAnnotationsChannel,
     PoseInFrameChannel,
+    SceneUpdateChannel,
 )
 from foxglove.messages import (
     Color,
     CompressedImage,
+    CylinderPrimitive,
     FrameTransform,
     FrameTransforms,
     ImageAnnotations,
@@ -59,11 +61,16 @@ from foxglove.messages import (
     Pose,
     PoseInFrame,
     Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
     Timestamp,
     Vector3,
 )
 
-from zenoh_teleop.common.math.geometry import Array, pose_from_rotvec
+from zenoh_teleop.common.arm.arm_view_message import ArmViewMessage
+from zenoh_teleop.common.arm.skeleton import Capsule
+from zenoh_teleop.common.math.geometry import Array, make_pose, pose_from_rotvec
 from zenoh_teleop.common.math.quaternion import quat_from_matrix
 from zenoh_teleop.common.vision.camera import PinholeCamera
 from zenoh_teleop.common.vision.image_message import ImageMessage
@@ -71,6 +78,7 @@ from zenoh_teleop.common.vision.image_message import ImageMessage
 ROLES = ("master", "slave")
 WORLD = "world"
 TARGET_OFFSET_M = {"master": (-0.5, 0.0, 0.0), "slave": (0.5, 0.0, 0.0)}  # in world, m
+_SKIN = Color(r=0.85, g=0.65, b=0.5, a=0.8)
 _GREEN = Color(r=0.1, g=0.9, b=0.2, a=1.0)
 _RED = Color(r=0.95, g=0.2, b=0.15, a=1.0)
 _JSON_OBJECT = {"type": "object", "additionalProperties": True}
@@ -142,11 +150,13 @@ class FoxgloveChannels:
             r: foxglove.Channel(f"/{r}/status", schema=_JSON_OBJECT, context=context) for r in ROLES
         }
         self.delay = foxglove.Channel("/link/delay", schema=_JSON_OBJECT, context=context)
+        self.human = SceneUpdateChannel("/slave/human", context=context)
         self._g_est: dict[str, Array] = {}
 
     def close(self) -> None:
         channels: list[Any] = [
             self.tf,
+            self.human,
             self.delay,
             *self.pose_est.values(),
             *self.pose_true.values(),
@@ -225,6 +235,60 @@ class FoxgloveChannels:
             thickness=4.0,
         )
 
+    # -------------------------------------------------------------- the arm (paper B)
+
+    def arm(self, msg: ArmViewMessage, log_ns: int) -> None:
+        """``/tf``: ``world -> slave/base`` (the arm's world frame), and from it the tool tip,
+        the estimated and the true surface frame and each link's origin."""
+        base = np.eye(4)
+        base[:3, 3] = TARGET_OFFSET_M["slave"]
+        transforms = [
+            _transform(WORLD, "slave/base", base, log_ns),
+            _transform("slave/base", "slave/tool", msg.g_w_tool, log_ns),
+            _transform("slave/base", "slave/surface_est", msg.g_w_surface_est, log_ns),
+            _transform("slave/base", "slave/surface_true", msg.g_w_surface_true, log_ns),
+        ]
+        for k, p in enumerate(msg.links_p_w):
+            transforms.append(
+                _transform("slave/base", f"slave/link{k}", make_pose(np.eye(3), p), log_ns)
+            )
+        self.tf.log(FrameTransforms(transforms=transforms), log_time=log_ns)
+
+    def human_capsules(self, capsules: Sequence[Capsule], log_ns: int) -> None:
+        """``/slave/human``: the tracked human's capsules (cylinder + end spheres) in the arm's
+        world frame ``slave/base``."""
+        cylinders, spheres = [], []
+        for c in capsules:
+            axis = c.b - c.a
+            length = float(np.linalg.norm(axis))
+            d = 2.0 * c.radius_m
+            for end in (c.a, c.b):
+                spheres.append(
+                    SpherePrimitive(
+                        pose=_pose(make_pose(np.eye(3), end)),
+                        size=Vector3(x=d, y=d, z=d),
+                        color=_SKIN,
+                    )
+                )
+            if length > 1e-9:
+                cylinders.append(
+                    CylinderPrimitive(
+                        pose=_pose(make_pose(_z_to(axis / length), 0.5 * (c.a + c.b))),
+                        size=Vector3(x=d, y=d, z=length),
+                        bottom_scale=1.0,
+                        top_scale=1.0,
+                        color=_SKIN,
+                    )
+                )
+        entity = SceneEntity(
+            timestamp=_timestamp(log_ns),
+            frame_id="slave/base",
+            id="human",
+            cylinders=cylinders,
+            spheres=spheres,
+        )
+        self.human.log(SceneUpdate(entities=[entity]), log_time=log_ns)
+
     # -------------------------------------------------------------- scalars
 
     def wrenches(self, role: str, values: Mapping[str, Sequence[float]], log_ns: int) -> None:
@@ -237,6 +301,15 @@ class FoxgloveChannels:
     def delays(self, m2s_ms: float | None, s2m_ms: float | None, log_ns: int) -> None:
         """``/link/delay``: the newest delay per direction (ms; None if unknown)."""
         self.delay.log({"m2s_ms": m2s_ms, "s2m_ms": s2m_ms}, log_time=log_ns)
+
+
+def _z_to(direction: Array) -> Array:
+    """A rotation whose z axis is the unit vector ``direction``."""
+    z = np.asarray(direction, dtype=float)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
 
 
 def pose_from_row(p: Sequence[float], zeta: Sequence[float]) -> Array | None:

@@ -631,6 +631,13 @@ class ArmWorld(BulletWorld):
             self._qlists = ([s[0] for s in states], [s[1] for s in states])
         return self._qlists
 
+    def link_positions(self) -> Array:
+        """World positions (DOF + 1, 3) of the link frames, base side first (m; for viewers:
+        a PyBullet query, not cached)."""
+        self._check_open()
+        states = self._client.getLinkStates(self._robot_id, list(range(DOF + 1)))
+        return np.array([s[4] for s in states], dtype=float)
+
     def joint_positions(self) -> Array:
         """Joint angles q (7,), rad."""
         return self._memo("q", lambda: np.array(self._joint_lists()[0]))

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from zenoh_teleop.common.math.sampling import DueGate
 from zenoh_teleop.common.vision.camera import FeatureFrame
 from zenoh_teleop.common.vision.image_message import ImageMessage, encode_image_message
 
@@ -88,17 +89,14 @@ class FrameStreamer:
         stream_hz: float,
         wall_clock: Callable[[], float] = time.time,
     ) -> None:
-        if not (stream_hz > 0.0):
-            raise ValueError(f"stream_hz={stream_hz!r}: must be > 0 Hz")
         self.sink = sink
         self.role = role
-        self.period_s = 1.0 / stream_hz
+        self._gate = DueGate(stream_hz)
         self._wall = wall_clock
-        self._next_s = -float("inf")
         self.sent = 0
 
     def due(self, t_s: float) -> bool:
-        return t_s + 1e-9 >= self._next_s
+        return self._gate.due(t_s)
 
     def offer(
         self,
@@ -110,10 +108,8 @@ class FrameStreamer:
     ) -> bool:
         """Stream this frame if it is due; ``image`` None streams the points alone (analytic
         camera), ``size_px`` = (width, height). Returns whether it was sent."""
-        if not self.due(t_s):
+        if not self._gate.take(t_s):
             return False
-        # on the 1/stream_hz grid, but a late frame never makes the next one come early
-        self._next_s = max(self._next_s + self.period_s, t_s + 0.5 * self.period_s)
         jpeg = encode_jpeg(image) if image is not None and image.size else b""
         message = ImageMessage(
             role=self.role,
