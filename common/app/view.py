@@ -107,7 +107,9 @@ class ViewCounters:
 class LiveView:
     """The Zenoh subscribers feeding one :class:`FoxgloveChannels` (see the module docstring).
 
-    ``clock_ns``: log-time source (Unix ns). Call :meth:`close` to undeclare everything.
+    ``clock_ns``: log-time source (Unix ns); ``arm_slave``: the slave is paper B's arm (its
+    state is no camera pose: its frames come from ``slave/arm``, which also tells). Call
+    :meth:`close` to undeclare everything.
     """
 
     def __init__(
@@ -116,8 +118,10 @@ class LiveView:
         sid: str,
         channels: Any,
         clock_ns: Callable[[], int] = time.time_ns,
+        arm_slave: bool = False,
     ) -> None:
         self.sid = sid
+        self.arm_slave = arm_slave  # the slave's state is the arm's channel form, not a pose
         self.channels = channels
         self.counters = ViewCounters()
         self._clock_ns = clock_ns
@@ -149,7 +153,7 @@ class LiveView:
                 self._next_state_ns[role] = now + int(STATE_PERIOD_S * 1e9)
                 self.counters.forwarded_states += 1
                 self.counters.last_state_ns[role] = now
-            if not (role == "slave" and self.counters.arm_frames):  # the arm's are channel form
+            if not (role == "slave" and (self.arm_slave or self.counters.arm_frames)):
                 self.channels.estimate(role, pose_from_rotvec(msg.p, msg.zeta), now)
             # t_state_s (the node's send time, s) lets a client measure state -> WebSocket
             wrench = {"f_ext": msg.f.tolist(), "tau_ext": msg.tau.tolist(), "t_state_s": [msg.t]}
@@ -273,7 +277,8 @@ def run_view(
     except Exception as exc:  # the SDK raises its own error types for a taken port
         session.close()
         raise ConfigError(f"--port {port}: cannot serve ws://{host}:{port}: {exc}") from None
-    view = LiveView(session, target.sid, channels)
+    arm = target.scenario is not None and target.scenario.robot.slave == "arm"
+    view = LiveView(session, target.sid, channels, arm_slave=arm)
     url = f"ws://{host}:{server.port}"
     if on_ready is not None:
         on_ready(url)

@@ -33,8 +33,7 @@ from zenoh_teleop.common.transport.net import free_tcp_port
 cv2 = pytest.importorskip("cv2")
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
-descriptor_pb2 = pytest.importorskip("google.protobuf.descriptor_pb2")
-from google.protobuf import descriptor_pool, message_factory  # noqa: E402
+pytest.importorskip("google.protobuf")
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
@@ -55,14 +54,6 @@ class Received:
     started: float = 0.0  # monotonic time of the connection, s
 
 
-def _message_class(schema_name: str, schema_b64: str) -> Any:
-    files = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
-    pool = descriptor_pool.DescriptorPool()
-    for f in files.file:
-        pool.Add(f)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
-
-
 WANTED_TOPICS = ("/tf", "/master/image", "/slave/image", "/master/corners", "/slave/corners")
 WANTED_FRAMES = {"master/camera_est", "slave/camera_est", "master/camera", "slave/camera"}
 
@@ -81,7 +72,7 @@ def _enough(got: Received) -> bool:
     )
 
 
-async def _watch(url: str, deadline_s: float) -> Received:
+async def _watch(url: str, deadline_s: float, protobuf_class: Any) -> Received:
     """Connect (retrying), subscribe to every channel advertised, and decode what arrives
     until :func:`_enough` or ``deadline_s`` (monotonic clock)."""
     got = Received()
@@ -113,7 +104,8 @@ async def _watch(url: str, deadline_s: float) -> Received:
                         got.channels[ch["topic"]] = ch
                         topic_of_sub[sub_id] = ch["topic"]
                         if ch["encoding"] == "protobuf":
-                            classes[sub_id] = _message_class(ch["schemaName"], ch["schema"])
+                            schema = base64.b64decode(ch["schema"])
+                            classes[sub_id] = protobuf_class(ch["schemaName"], schema)
                         subs.append({"id": sub_id, "channelId": ch["id"]})
                     await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
                 continue
@@ -152,7 +144,9 @@ class ViewedRun:
 
 
 @pytest.fixture(scope="module")
-def viewed_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ViewedRun]:
+def viewed_run(
+    tmp_path_factory: pytest.TempPathFactory, protobuf_class: Any
+) -> Iterator[ViewedRun]:
     tmp = tmp_path_factory.mktemp("view")
     run_dir = tmp / "run"
     port = free_tcp_port()
@@ -167,7 +161,8 @@ def viewed_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ViewedRun]:
         )  # fmt: skip
     try:
         # the view starts once session.json is written; data flows once the nodes engage
-        received = asyncio.run(_watch(f"ws://127.0.0.1:{port}", time.monotonic() + 120))
+        url = f"ws://127.0.0.1:{port}"
+        received = asyncio.run(_watch(url, time.monotonic() + 120, protobuf_class))
         rc = proc.wait(timeout=120)
         view_log = (run_dir / "logs" / "view.log").read_text(errors="replace")
         yield ViewedRun(run_dir, rc, received, view_log)
@@ -238,7 +233,7 @@ def test_the_run_with_the_view_is_stable_and_reports_its_overruns(viewed_run: Vi
 
 
 @pytest.fixture(scope="module")
-def exported(viewed_run: ViewedRun) -> dict[str, list[tuple[int, Any]]]:
+def exported(viewed_run: ViewedRun, protobuf_class: Any) -> dict[str, list[tuple[int, Any]]]:
     """``teleop export`` of the viewed run, read back: topic -> [(log ns, decoded message)]."""
     mcap_reader = pytest.importorskip("mcap.reader")
     out = viewed_run.run_dir / "typed.mcap"
@@ -255,8 +250,7 @@ def exported(viewed_run: ViewedRun) -> dict[str, list[tuple[int, Any]]]:
         for schema, channel, message in mcap_reader.make_reader(f).iter_messages():
             if schema.encoding == "protobuf":
                 if schema.id not in classes:
-                    encoded = base64.b64encode(schema.data).decode()
-                    classes[schema.id] = _message_class(schema.name, encoded)
+                    classes[schema.id] = protobuf_class(schema.name, schema.data)
                 decoded = classes[schema.id].FromString(message.data)
             else:
                 decoded = json.loads(message.data)
@@ -366,7 +360,9 @@ def _start_view(tmp: Path, config: Path, port: int, name: str) -> subprocess.Pop
         )  # fmt: skip
 
 
-def test_the_observer_identity_views_a_secured_session(secure_net: Any) -> None:
+def test_the_observer_identity_views_a_secured_session(
+    secure_net: Any, protobuf_class: Any
+) -> None:
     files, tmp = secure_net
     port = free_tcp_port()
     view = _start_view(tmp, files.client_configs["observer"], port, "observer")
@@ -376,7 +372,8 @@ def test_the_observer_identity_views_a_secured_session(secure_net: Any) -> None:
             got = Received()
             deadline = time.monotonic() + 60
             while not got.messages.get("/master/image") and time.monotonic() < deadline:
-                got = await _watch(f"ws://127.0.0.1:{port}", min(deadline, time.monotonic() + 5))
+                until = min(deadline, time.monotonic() + 5)
+                got = await _watch(f"ws://127.0.0.1:{port}", until, protobuf_class)
             return got
 
         got = asyncio.run(watch())
@@ -408,4 +405,4 @@ def test_without_credentials_the_view_gets_nothing(secure_net: Any) -> None:
     assert rc == 2, out
     assert "network error" in out and "Traceback" not in out
     with pytest.raises(OSError):  # nothing was ever served
-        asyncio.run(_watch(f"ws://127.0.0.1:{port}", time.monotonic()))
+        asyncio.run(_watch(f"ws://127.0.0.1:{port}", time.monotonic(), None))
