@@ -23,5 +23,8 @@ class DueGate:
         """Whether ``t_s`` is due; if so, the next slot is booked."""
         if not self.due(t_s):
             return False
-        self._next_s = max(self._next_s + self.period_s, t_s + 0.5 * self.period_s)
+        if math.isinf(self._next_s):  # the first sample starts the grid
+            self._next_s = t_s + self.period_s
+        else:
+            self._next_s = max(self._next_s + self.period_s, t_s + 0.5 * self.period_s)
         return True
