@@ -219,6 +219,15 @@ def _parser() -> argparse.ArgumentParser:
 
     plot = sub.add_parser("plot", help="redraw a run's plots from its telemetry")
     plot.add_argument("run_dir", type=Path)
+    plot.add_argument(
+        "--compare",
+        action="append",
+        type=Path,
+        default=[],
+        metavar="RUN",
+        help="arm runs with a human: draw RUN's tool path beside this one's (e.g. the same "
+        "scenario with --set avoidance.enabled=false); repeatable",
+    )
 
     export = sub.add_parser("export", help="export a run's telemetry to MCAP (opens in Foxglove)")
     export.add_argument("run_dir", type=Path, nargs="?", default=None)
@@ -542,7 +551,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     _check_run_dir("teleop plot", args.run_dir)
     press = (args.run_dir / "telemetry" / "arm.msgpack").exists()
     try:
-        paths = plot_press_run(args.run_dir) if press else plot_run(args.run_dir)
+        for other in args.compare:
+            _check_run_dir("teleop plot --compare", other)
+        paths = plot_press_run(args.run_dir) if press else plot_run(args.run_dir, args.compare)
     except (TelemetryError, OSError, KeyError, ValueError) as exc:
         print(f"teleop plot: cannot plot {args.run_dir}: {_one_line(exc)}", file=sys.stderr)
         return ExitCode.BAD_INPUT
@@ -598,8 +609,10 @@ def _typed_export(run_dir: Path, logs: dict[str, Path], out: Path) -> bool:
         )
         return False
     config = run_dir / "config.toml"
-    cameras = camera_models(load_scenario(str(config))) if config.exists() else None
-    export_typed_mcap(run_dir, logs, out, cameras)
+    scenario = load_scenario(str(config)) if config.exists() else None
+    cameras = camera_models(scenario) if scenario is not None else None
+    arm = scenario is not None and scenario.robot.slave == "arm"
+    export_typed_mcap(run_dir, logs, out, cameras, arm_slave=arm)
     return True
 
 

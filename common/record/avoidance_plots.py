@@ -10,14 +10,14 @@ without avoidance). matplotlib is imported inside, as in :mod:`zenoh_teleop.comm
 from __future__ import annotations
 
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from zenoh_teleop.common.record.plots import _figure, _save
-from zenoh_teleop.common.record.telemetry import TelemetryLog
+from zenoh_teleop.common.record.telemetry import TelemetryLog, read_telemetry
 
 
 def plot_tool_paths(
@@ -54,20 +54,37 @@ def plot_tool_paths(
     return _save(fig, out, "Tool path around the human's forearm", caption)
 
 
-def plot_run_tool_path(run_dir: Path, slave: TelemetryLog, caption: str = "") -> Path | None:
-    """``plots/tool_path.png`` of an arm run with a human (None otherwise)."""
+def _run_tool_path(run_dir: Path, slave: TelemetryLog) -> tuple[str, np.ndarray, dict] | None:
+    """(label, tool path (n, 3), config) of an arm run with a human; None otherwise."""
     config_path = Path(run_dir) / "config.toml"
     tool = slave.columns.get("tool_p_w")
     if tool is None or not config_path.exists():
         return None
     config = tomllib.loads(config_path.read_text())
-    human = config.get("human", {})
-    if human.get("source", "none") == "none":
+    if config.get("human", {}).get("source", "none") == "none":
         return None
     avoidance = config.get("avoidance", {})
     label = "with avoidance" if avoidance.get("enabled") else "without avoidance"
     if avoidance.get("enabled"):
         label += f", K = {avoidance['gain_per_s']:g} 1/s"
+    return label, np.asarray(tool, dtype=float), config
+
+
+def plot_run_tool_path(
+    run_dir: Path, slave: TelemetryLog, caption: str = "", compare: Sequence[Path] = ()
+) -> Path | None:
+    """``plots/tool_path.png`` of an arm run with a human (None otherwise); the tool paths of
+    the ``compare`` runs (e.g. the same scenario without avoidance) on the same axes."""
+    own = _run_tool_path(run_dir, slave)
+    if own is None:
+        return None
+    label, tool, config = own
+    paths = {f"{label} ({Path(run_dir).resolve().name})": tool}
+    for other in compare:
+        log = read_telemetry(Path(other) / "telemetry" / "slave.msgpack")
+        found = _run_tool_path(Path(other), log)
+        if found is not None:
+            paths[f"{found[0]} ({Path(other).resolve().name})"] = found[1]
     out = Path(run_dir) / "plots" / "tool_path.png"
-    tool_p = np.asarray(tool, dtype=float)
-    return plot_tool_paths({label: tool_p}, human, avoidance["d_ref_m"], out, caption)
+    d_ref = config.get("avoidance", {})["d_ref_m"]
+    return plot_tool_paths(paths, config["human"], d_ref, out, caption)

@@ -39,7 +39,11 @@ def image_stream_path(run_dir: Path, role: str) -> Path:
     return run_dir / "images" / f"{role}.msgpack"
 
 
-def _row_events(role: str, log: TelemetryLog, channels: FoxgloveChannels) -> Iterator[Event]:
+def _row_events(
+    role: str, log: TelemetryLog, channels: FoxgloveChannels, poses: bool = True
+) -> Iterator[Event]:
+    """Events of a node's rows; ``poses`` False (the arm slave, whose ``p_co`` is its channel
+    form) leaves out the camera poses."""
     cols = log.columns
     wall = cols.get("wall")
     if wall is None:
@@ -56,7 +60,8 @@ def _row_events(role: str, log: TelemetryLog, channels: FoxgloveChannels) -> Ite
         if not math.isfinite(float(wall[i])):
             continue
         ns = round(float(wall[i]) * 1e9)
-        g_est, g_true = pose_from_row(p[i], z[i]), pose_from_row(pt[i], zt[i])
+        g_est = pose_from_row(p[i], z[i]) if poses else None
+        g_true = pose_from_row(pt[i], zt[i]) if poses else None
 
         def emit(i: int = i, ns: int = ns, g_est: Any = g_est, g_true: Any = g_true) -> None:
             if g_est is not None:
@@ -118,8 +123,11 @@ def export_typed_mcap(
     logs: Mapping[str, Path],
     out_path: Path,
     cameras: Mapping[str, CameraModel] | None = None,
+    arm_slave: bool = False,
 ) -> dict[str, int]:
-    """Write ``out_path``; returns the number of messages per source (rows, images)."""
+    """Write ``out_path``; returns the number of messages per source (rows, images).
+
+    ``arm_slave``: the slave is paper B's arm (its rows hold no camera pose)."""
     context = foxglove.Context()
     out_path.parent.mkdir(parents=True, exist_ok=True)
     writer = foxglove.open_mcap(str(out_path), allow_overwrite=True, context=context)
@@ -128,7 +136,8 @@ def export_typed_mcap(
         events: list[Event] = []
         for node, path in logs.items():
             if node in ROLES:
-                events.extend(_row_events(node, read_telemetry(path), channels))
+                poses = not (node == "slave" and arm_slave)
+                events.extend(_row_events(node, read_telemetry(path), channels, poses))
             events.extend(_raw_events(node, path, context))
         n_rows = len(events)
         for role in ROLES:

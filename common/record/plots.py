@@ -213,11 +213,13 @@ def _peer_delay_ms(log: TelemetryLog) -> np.ndarray:
     return delay_ms[np.isfinite(delay_ms)]
 
 
-def plot_run(run_dir: Path) -> list[Path]:
+def plot_run(run_dir: Path, compare: Sequence[Path] = ()) -> list[Path]:
     """Reads ``run_dir/telemetry/{master,slave}.msgpack``; writes poses, forces, link_delay PNGs.
 
     The delay of direction master -> slave is what the slave measured (its ``peer_delay_s``),
-    and the reverse. Returns the paths under ``run_dir/plots``.
+    and the reverse. Arm runs add ``arm_contact.png`` (paper B Figs. 5-6) and, with a human,
+    ``tool_path.png`` (Fig. 7) with the tool paths of the ``compare`` runs beside this one's.
+    Returns the paths under ``run_dir/plots``.
     """
     run_dir = Path(run_dir)
     master = read_telemetry(run_dir / "telemetry" / "master.msgpack")
@@ -235,5 +237,14 @@ def plot_run(run_dir: Path) -> list[Path]:
     ]
     from zenoh_teleop.common.record.avoidance_plots import plot_run_tool_path
 
-    tool_path = plot_run_tool_path(run_dir, slave, caption)  # arm runs with a human: paper B Fig. 7
-    return paths if tool_path is None else [*paths, tool_path]
+    tool_path = plot_run_tool_path(run_dir, slave, caption, compare)  # paper B Fig. 7
+    if tool_path is not None:
+        paths.append(tool_path)
+    if "normal_force_n" in slave.columns and "m_contact_w" in slave.columns:  # the arm slave
+        from zenoh_teleop.common.record.press_plots import plot_press
+
+        contact = plots / "arm_contact.png"
+        paths.append(
+            plot_press({"arm slave": slave}, float("nan"), contact, caption, "m_contact_w")
+        )
+    return paths

@@ -23,6 +23,7 @@ EXPECTED = {  # the figures a run of each kind draws
     "quadrotor": {"poses.png", "forces.png", "link_delay.png"},
     "rendered": {"camera_master.png", "camera_slave.png"},
     "human": {"tool_path.png"},
+    "arm": {"arm_contact.png"},
     "press": {"press.png"},
 }
 
@@ -42,6 +43,8 @@ def test_every_plot_names_scenario_law_and_delays(name: str, tmp_path: Path) -> 
             wanted |= EXPECTED["rendered"]
         if scenario.human.source != "none":
             wanted |= EXPECTED["human"]
+        if scenario.robot.slave == "arm":
+            wanted |= EXPECTED["arm"]
     assert wanted <= set(plots), sorted(plots)
     caption = run_caption(scenario, out)
     link = scenario.link
