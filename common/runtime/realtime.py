@@ -344,6 +344,7 @@ def _status(node: EndpointNode, delays: Reservoir) -> dict[str, Any]:
         "peer_delay_ms": delays.last * 1e3 if delays else None,
         "received": node.endpoint.counters.received,
         "mode": node.supervisor.mode,
+        "coupling_gain": node.supervisor.alpha,  # α: 0 in hold, ramping in align, 1 engaged
         "rejected": node.decoder.rejected_total,
         **node.status_extra(),
     }

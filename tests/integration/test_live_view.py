@@ -54,7 +54,14 @@ class Received:
     started: float = 0.0  # monotonic time of the connection, s
 
 
-WANTED_TOPICS = ("/tf", "/master/image", "/slave/image", "/master/corners", "/slave/corners")
+WANTED_TOPICS = (
+    "/tf",
+    "/master/image",
+    "/slave/image",
+    "/master/corners",
+    "/slave/corners",
+    "/master/status",
+)
 WANTED_FRAMES = {"master/camera_est", "slave/camera_est", "master/camera", "slave/camera"}
 
 
@@ -230,6 +237,8 @@ def test_the_run_with_the_view_is_stable_and_reports_its_overruns(viewed_run: Vi
     counters = json.loads(viewed_run.view_log.strip().splitlines()[-1].split("teleop view: ", 1)[1])
     assert counters["images"] > 0 and counters["states"] > 0
     assert counters["rejected"] == 0
+    status = viewed_run.received.messages["/master/status"][-1]
+    assert status["mode"] in ("engaged", "align", "hold") and 0.0 <= status["coupling_gain"] <= 1.0
 
 
 @pytest.fixture(scope="module")
