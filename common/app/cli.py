@@ -598,16 +598,23 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _typed_export(run_dir: Path, logs: dict[str, Path], out: Path) -> bool:
     """The typed export (foxglove schemas) if foxglove-sdk is installed; else a note on
     stderr and False (the JSON rows alone are written)."""
-    from zenoh_teleop.common.app.view import EXTRA_HINT, camera_models
+    from zenoh_teleop.common.app.view import (
+        EXTRA_HINT,
+        ViewUnavailable,
+        camera_models,
+        require_foxglove,
+    )
 
     try:
-        from zenoh_teleop.common.record.foxglove_export import export_typed_mcap
-    except ImportError:
+        require_foxglove()
+    except ViewUnavailable:
         print(
             f"teleop export: telemetry rows only (JSON); typed 3D/Image channels: {EXTRA_HINT}",
             file=sys.stderr,
         )
         return False
+    from zenoh_teleop.common.record.foxglove_export import export_typed_mcap
+
     config = run_dir / "config.toml"
     scenario = load_scenario(str(config)) if config.exists() else None
     cameras = camera_models(scenario) if scenario is not None else None
