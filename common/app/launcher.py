@@ -267,6 +267,12 @@ def run_distributed(
         session.close()
     try:
         summary = merge_summary(scenario, out, exit_codes, aborted)
+        view = observers.get("view")
+        if view is not None and view.returncode != 0:  # e.g. its port was taken
+            view_log = out / "logs" / "view.log"
+            summary.setdefault("warnings", []).append(
+                f"the live view exited with code {view.returncode}: {_tail(view_log, 1)}"
+            )
         _write_summary_or_disk_full(out, summary, aborted)
         if plots and summary.get("has_telemetry"):
             from zenoh_teleop.common.record.plots import plot_run
