@@ -95,6 +95,12 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--view-port", type=int, default=8765, help="live view WebSocket port (default 8765)"
     )
+    run.add_argument(
+        "--netns",
+        action="store_true",
+        help="Linux as root: each process on a network host of its own (a network namespace "
+        "on a private bridged subnet), all torn down at the end",
+    )
     from zenoh_teleop.common.app.operator_cli import add_run_operator_arguments
 
     add_run_operator_arguments(run)
@@ -304,6 +310,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.sim_time:
             raise ConfigError("--view needs real time: drop --sim-time")
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
+    if args.netns:
+        from zenoh_teleop.common.system.netns import netns_available
+
+        if args.sim_time:
+            raise ConfigError("--netns needs real time (separate processes): drop --sim-time")
+        ok, why = netns_available()
+        if not ok:
+            raise ConfigError(f"--netns: {why}")
     out = args.out if args.out is not None else default_run_dir(scenario.name)
     with claim_run_dir(out, force=args.force):
         if is_press(scenario):  # one process whatever the runtime: no master, no link
@@ -332,6 +346,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 plots=not args.no_plots,
                 foreground=run_foreground_operator(args),
                 view_port=args.view_port if args.view else None,
+                netns=args.netns,
             )
     for warning in summary.get("warnings") or []:
         print(f"teleop: warning: {warning}", file=sys.stderr)
