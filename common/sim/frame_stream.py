@@ -10,10 +10,12 @@ transport layer provides the Zenoh one). Units: s, px.
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -54,16 +56,28 @@ class RecordingSink:
     def __init__(self, inner: ImageSink, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.inner = inner
-        self._file = open(path, "ab")  # noqa: SIM115 - owned until close()
+        self.path = path
+        self._file: Any = open(path, "ab")  # noqa: SIM115 - owned until close()
 
     def put(self, payload: bytes) -> None:
-        self._file.write(payload)
-        self._file.flush()
+        if self._file is not None:
+            try:
+                self._file.write(payload)
+                self._file.flush()
+            except OSError as exc:  # a full disk: the run's own handling sees it, not the camera
+                print(f"image stream: recording stopped ({exc})", file=sys.stderr, flush=True)
+                self._drop_file()
         self.inner.put(payload)
+
+    def _drop_file(self) -> None:
+        file, self._file = self._file, None
+        with contextlib.suppress(OSError):
+            file.close()
 
     def close(self) -> None:
         try:
-            self._file.close()
+            if self._file is not None:
+                self._drop_file()
         finally:
             self.inner.close()
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import msgpack
 import numpy as np
 import pytest
@@ -77,3 +79,26 @@ def test_streamer_sends_at_stream_hz_of_the_frames_clock() -> None:
     assert len(sink.payloads) == pytest.approx(100, abs=2)
     decoded = decode_image_message(sink.payloads[0])
     assert decoded is not None and decoded.jpeg[:2] == b"\xff\xd8"
+
+
+def test_a_full_disk_stops_the_recording_not_the_stream(tmp_path: Path) -> None:
+    from zenoh_teleop.common.sim.frame_stream import RecordingSink
+
+    inner = _Sink()
+    sink = RecordingSink(inner, tmp_path / "images" / "master.msgpack")
+    sink.put(b"one")
+
+    class _FullFile:
+        def write(self, data: bytes) -> int:
+            raise OSError(28, "No space left on device")
+
+        def flush(self) -> None: ...
+
+        def close(self) -> None: ...
+
+    sink._file = _FullFile()
+    sink.put(b"two")  # recording stops, publishing goes on
+    sink.put(b"three")
+    sink.close()
+    assert inner.payloads == [b"one", b"two", b"three"]
+    assert (tmp_path / "images" / "master.msgpack").read_bytes() == b"one"
