@@ -88,6 +88,14 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument(
+        "--view",
+        action="store_true",
+        help="also serve the Foxglove live view (teleop view) of the run, see --view-port",
+    )
+    run.add_argument(
+        "--view-port", type=int, default=8765, help="live view WebSocket port (default 8765)"
+    )
+    run.add_argument(
         "--netns",
         action="store_true",
         help="Linux as root: each process on a network host of its own (a network namespace "
@@ -176,6 +184,22 @@ def _parser() -> argparse.ArgumentParser:
         "--timeout", type=float, default=5.0, help="seconds to wait for the nodes (default 5)"
     )
 
+    view = sub.add_parser(
+        "view",
+        help="a read-only observer serving a Foxglove live WebSocket (needs the view extra)",
+    )
+    view.add_argument(
+        "--run", type=Path, default=None, help="run folder of a `teleop run` in progress"
+    )
+    view.add_argument("--sid", default=None, help="session id (default: from --run)")
+    view.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode")
+    view.add_argument("--connect", action="append", default=[], help="Zenoh connect endpoint")
+    view.add_argument(
+        "--zenoh-config", default=None, help="Zenoh JSON5 config (e.g. observer.json5, secured)"
+    )
+    view.add_argument("--host", default="127.0.0.1", help="WebSocket address (default 127.0.0.1)")
+    view.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
+
     router = sub.add_parser("router", help="a Zenoh router (there is no zenohd on PyPI)")
     router.add_argument(
         "--listen", action="append", default=[], help="endpoint, e.g. tcp/0.0.0.0:7447 (repeatable)"
@@ -201,10 +225,26 @@ def _parser() -> argparse.ArgumentParser:
 
     plot = sub.add_parser("plot", help="redraw a run's plots from its telemetry")
     plot.add_argument("run_dir", type=Path)
+    plot.add_argument(
+        "--compare",
+        action="append",
+        type=Path,
+        default=[],
+        metavar="RUN",
+        help="arm runs with a human: draw RUN's tool path beside this one's (e.g. the same "
+        "scenario with --set avoidance.enabled=false); repeatable",
+    )
 
     export = sub.add_parser("export", help="export a run's telemetry to MCAP (opens in Foxglove)")
-    export.add_argument("run_dir", type=Path)
+    export.add_argument("run_dir", type=Path, nargs="?", default=None)
     export.add_argument("--mcap", type=Path, default=None, help="output (default RUN_DIR/run.mcap)")
+    export.add_argument(
+        "--layout",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write the Foxglove layout (3D, Image and Plot panels) to FILE",
+    )
 
     bench = sub.add_parser("bench", help="benchmarks; prints JSON")
     bench.add_argument("--sim", action="store_true", help="simulated-time speed of paper-contact")
@@ -236,6 +276,12 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="live operator: input-to-applied latency and feedback rate vs bare Zenoh",
     )
+    bench.add_argument(
+        "--view",
+        action="store_true",
+        help="live view: loop overruns with and without it and the image stream, "
+        "state-to-WebSocket latency (needs the view extra)",
+    )
     bench.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
     bench.add_argument(
         "--scheduler",
@@ -257,6 +303,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.sim_time:
             raise ConfigError("--operator needs real time: drop --sim-time")
         args.overrides = [*args.overrides, "operator.profile=live"]
+    if args.view:  # before anything is started or created
+        from zenoh_teleop.common.app.view import require_foxglove
+
+        require_foxglove()
+        if args.sim_time:
+            raise ConfigError("--view needs real time: drop --sim-time")
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     if args.netns:
         from zenoh_teleop.common.system.netns import netns_available
@@ -293,6 +345,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 show_progress=not args.quiet,
                 plots=not args.no_plots,
                 foreground=run_foreground_operator(args),
+                view_port=args.view_port if args.view else None,
                 netns=args.netns,
             )
     for warning in summary.get("warnings") or []:
@@ -346,6 +399,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
         net=_net(args),
         via_link=not args.direct,
         peer_wait_s=args.peer_wait,
+        stream_hz=scenario.camera.stream_hz,
     )
     status = run_node_process(scenario, opts, build_role, stop)
     if status == 3:
@@ -454,6 +508,28 @@ def _read_session_file(run_dir: Path) -> dict[str, Any]:
     raise ConfigError(f"--run: {path} has no sid/endpoints")
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from zenoh_teleop.common.app.view import ViewTarget, require_foxglove, run_view, target_from_run
+
+    require_foxglove()
+    if not 0 <= args.port <= 65535:
+        raise ConfigError(f"--port {args.port}: must be in 0..65535")
+    args.listen = []
+    net = _net(args)
+    if args.run is not None:
+        target = target_from_run(args.run, net)
+        if args.sid is not None:
+            target = ViewTarget(args.sid, target.net, target.scenario)
+    else:
+        target = ViewTarget(args.sid or "default", net)
+    stop = _child_stop_flag()
+
+    def ready(url: str) -> None:
+        print(f"teleop view: session {target.sid!r} on {url} (Ctrl-C to stop)", flush=True)
+
+    return run_view(target, args.host, args.port, stop, ready)
+
+
 def _cmd_router(args: argparse.Namespace) -> int:
     from zenoh_teleop.common.runtime.realtime import StopFlag
     from zenoh_teleop.common.transport.net import NetConfig, open_session
@@ -490,7 +566,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     _check_run_dir("teleop plot", args.run_dir)
     press = (args.run_dir / "telemetry" / "arm.msgpack").exists()
     try:
-        paths = plot_press_run(args.run_dir) if press else plot_run(args.run_dir)
+        for other in args.compare:
+            _check_run_dir("teleop plot --compare", other)
+        paths = plot_press_run(args.run_dir) if press else plot_run(args.run_dir, args.compare)
     except (TelemetryError, OSError, KeyError, ValueError) as exc:
         print(f"teleop plot: cannot plot {args.run_dir}: {_one_line(exc)}", file=sys.stderr)
         return ExitCode.BAD_INPUT
@@ -502,6 +580,18 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from zenoh_teleop.common.record.telemetry import TelemetryError, export_mcap
 
+    if args.layout is not None:
+        from zenoh_teleop.common.app.view import require_foxglove
+
+        require_foxglove()
+        from zenoh_teleop.common.record.foxglove_export import layout
+
+        args.layout.write_text(layout().to_json() + "\n")
+        print(args.layout)
+        if args.run_dir is None:
+            return ExitCode.OK
+    if args.run_dir is None:
+        raise ConfigError("teleop export: give a RUN_DIR, --layout FILE, or both")
     _check_run_dir("teleop export", args.run_dir)
     logs = {path.stem: path for path in sorted((args.run_dir / "telemetry").glob("*.msgpack"))}
     if not logs:
@@ -509,13 +599,43 @@ def _cmd_export(args: argparse.Namespace) -> int:
         return ExitCode.BAD_INPUT
     out = args.mcap if args.mcap is not None else args.run_dir / "run.mcap"
     try:
-        export_mcap(logs, out)
+        typed = _typed_export(args.run_dir, logs, out)
+        if not typed:
+            export_mcap(logs, out)
     except (TelemetryError, OSError, KeyError, ValueError) as exc:
         out.unlink(missing_ok=True)
         print(f"teleop export: cannot export {args.run_dir}: {_one_line(exc)}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     print(out)
     return ExitCode.OK
+
+
+def _typed_export(run_dir: Path, logs: dict[str, Path], out: Path) -> bool:
+    """The typed export (foxglove schemas) if foxglove-sdk is installed; else a note on
+    stderr and False (the JSON rows alone are written)."""
+    from zenoh_teleop.common.app.view import (
+        EXTRA_HINT,
+        ViewUnavailable,
+        camera_models,
+        require_foxglove,
+    )
+
+    try:
+        require_foxglove()
+    except ViewUnavailable:
+        print(
+            f"teleop export: telemetry rows only (JSON); typed 3D/Image channels: {EXTRA_HINT}",
+            file=sys.stderr,
+        )
+        return False
+    from zenoh_teleop.common.record.foxglove_export import export_typed_mcap
+
+    config = run_dir / "config.toml"
+    scenario = load_scenario(str(config)) if config.exists() else None
+    cameras = camera_models(scenario) if scenario is not None else None
+    arm = scenario is not None and scenario.robot.slave == "arm"
+    export_typed_mcap(run_dir, logs, out, cameras, arm_slave=arm)
+    return True
 
 
 def _one_line(exc: BaseException) -> str:
@@ -530,6 +650,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from zenoh_teleop.common.app.bench_memory import bench_memory
 
         print(json.dumps({"memory": bench_memory(args.seconds)}, indent=2))
+        return ExitCode.OK
+    if args.view:  # two real-time runs with a client; not part of "all benchmarks"
+        from zenoh_teleop.common.app.bench_view import bench_view
+        from zenoh_teleop.common.app.view import require_foxglove
+
+        require_foxglove()
+        print(json.dumps({"view": bench_view(args.seconds)}, indent=2))
         return ExitCode.OK
     if args.operator:  # its own run of master, slave and link; not part of "all benchmarks"
         from zenoh_teleop.common.app.bench_operator import bench_operator
@@ -595,6 +722,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_link(args)
         if args.command == "router":
             return _cmd_router(args)
+        if args.command == "view":
+            return _cmd_view(args)
         if args.command == "engage":
             return _cmd_engage(args)
         if args.command == "human":

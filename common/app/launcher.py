@@ -226,9 +226,13 @@ def run_distributed(
     show_progress: bool = True,
     plots: bool = True,
     foreground: Foreground | None = None,
+    view_port: int | None = None,
     netns: bool = False,
 ) -> dict[str, Any]:
     """Run a scenario in real time as three processes; returns the merged summary.
+
+    ``view_port``: also start ``teleop view`` on that port (an observer: its exit never
+    aborts the run; its output in ``logs/view.log``; on this launcher's host).
 
     ``netns`` (``teleop run --netns``, Linux as root): each process on a network host of its
     own (:class:`~common.system.netns.NetnsTopology`), this launcher's session on one more
@@ -242,6 +246,7 @@ def run_distributed(
     sid = f"run{secrets.token_hex(4)}"
     roles = roles_of(scenario)
     procs: dict[str, subprocess.Popen[bytes]] = {}
+    observers: dict[str, subprocess.Popen[bytes]] = {}  # not supervised: the run goes on
     exit_codes: dict[str, int | None] = {}
     aborted = ""
     show = show_progress and foreground is None
@@ -273,6 +278,11 @@ def run_distributed(
             for role in roles:
                 with open(out / "logs" / f"{role}.log", "wb") as log:
                     procs[role] = _start(wrap(role, commands[role]), log)
+            if view_port is not None:
+                view_cmd = [*teleop_command(), "view", "--run", str(out), "--port", str(view_port)]
+                with open(out / "logs" / "view.log", "wb") as log:
+                    observers["view"] = _start(view_cmd, log)
+                hosts.callback(_stop, observers, ("view",))
             try:
                 if foreground is None:
                     aborted = _supervise(scenario, out, procs, watch, statuses, bar)
@@ -288,11 +298,18 @@ def run_distributed(
         aborted = interrupt_reason(exc)
     finally:
         _stop(procs, roles)
+        _stop(observers, tuple(observers))
         exit_codes = {role: p.returncode for role, p in procs.items()}
         if bar is not None:
             bar.close()
     try:
         summary = merge_summary(scenario, out, exit_codes, aborted)
+        view = observers.get("view")
+        if view is not None and view.returncode != 0:  # e.g. its port was taken
+            view_log = out / "logs" / "view.log"
+            summary.setdefault("warnings", []).append(
+                f"the live view exited with code {view.returncode}: {_tail(view_log, 1)}"
+            )
         _write_summary_or_disk_full(out, summary, aborted)
         if plots and summary.get("has_telemetry"):
             from zenoh_teleop.common.record.plots import plot_run

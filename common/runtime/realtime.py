@@ -102,6 +102,7 @@ class NodeProcessOptions:
     via_link: bool = True
     peer_wait_s: float = 60.0
     status_hz: float = 2.0
+    stream_hz: float = 0.0  # the camera's viewer stream ([camera] stream_hz; 0 = off)
 
 
 class StopFlag(threading.Event):
@@ -122,6 +123,24 @@ class StopFlag(threading.Event):
 
 def _delay_stats_ms(delays_s: Reservoir) -> dict[str, float]:
     return delays_s.stats(scale=1e3)
+
+
+def _image_stream(opts: NodeProcessOptions) -> dict[str, Any]:
+    """The builder's ``image_stream`` keyword: the camera's viewer stream, if ``stream_hz`` > 0
+    (kept off the builder's call for builders that take none)."""
+    if opts.stream_hz <= 0.0:
+        return {}
+    from zenoh_teleop.common.transport.image_stream import ZenohImageStream, worker_net
+
+    return {
+        "image_stream": ZenohImageStream(
+            worker_net(opts.net),
+            opts.sid,
+            opts.role,
+            opts.stream_hz,
+            str(opts.out_dir / "images" / f"{opts.role}.msgpack"),
+        )
+    }
 
 
 def wall_clock(offset_s: float) -> Callable[[], float]:
@@ -186,7 +205,7 @@ def run_node_process(
                 )
                 return ExitCode.NO_PEER
             io.mailbox.drain()  # anything that arrived before engagement is stale
-            node = build(role, scenario, sid, wall, writer.write)
+            node = build(role, scenario, sid, wall, writer.write, **_image_stream(opts))
             node.incarnation = incarnation
             stack.callback(node.close)
             for name, handler in node.side_inputs().items():
@@ -360,6 +379,7 @@ def _status(node: EndpointNode, delays: Reservoir) -> dict[str, Any]:
         "peer_delay_ms": delays.last * 1e3 if delays else None,
         "received": node.endpoint.counters.received,
         "mode": node.supervisor.mode,
+        "coupling_gain": node.supervisor.alpha,  # α: 0 in hold, ramping in align, 1 engaged
         "rejected": node.decoder.rejected_total,
         **node.status_extra(),
     }
