@@ -12,16 +12,16 @@ median and p99 (ms; same host, same clock).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
-import os
-import signal
 import subprocess
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from zenoh_teleop.common.app.launcher import teleop_command
+from zenoh_teleop.common.app.launcher import stop_groups, teleop_command
 from zenoh_teleop.common.math.stats import median_p99
 from zenoh_teleop.common.transport.net import free_tcp_port
 
@@ -77,26 +77,31 @@ def _loop_of(summary: dict[str, Any]) -> dict[str, float]:
     return {role: float(loop.get(role, {}).get("overrun_frac", float("nan"))) for role in loop}
 
 
-def _run(seconds: float, out: Path, args: list[str]) -> subprocess.Popen[bytes]:
+@contextlib.contextmanager
+def _teleop_run(seconds: float, out: Path, args: list[str]) -> Iterator[subprocess.Popen[bytes]]:
+    """A ``teleop run`` in a process group of its own, killed on every way out of the block
+    (SIGTERM, SIGKILL after :data:`~common.app.launcher.STOP_TIMEOUT_S`): Ctrl-C or an error
+    of the bench leaves no master, slave or link behind."""
     cmd = [
         *teleop_command(), "run", "paper-experiment", "--duration", str(seconds), "--quiet",
         "--no-plots", "--out", str(out), *args,
     ]  # fmt: skip
-    return subprocess.Popen(
+    proc = subprocess.Popen(
         cmd,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         stdin=subprocess.DEVNULL,
         start_new_session=True,
     )
-
-
-def _finish(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
     try:
+        yield proc
+    finally:
+        stop_groups({"run": proc}, ("run",))
+
+
+def _wait(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
+    with contextlib.suppress(subprocess.TimeoutExpired):  # then stopped on leaving _teleop_run
         proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGTERM)
-        proc.wait(timeout=30)
 
 
 def bench_view(seconds: float = 20.0) -> dict[str, Any]:
@@ -104,18 +109,18 @@ def bench_view(seconds: float = 20.0) -> dict[str, Any]:
     timeout_s = seconds * 4 + 120
     with tempfile.TemporaryDirectory() as tmp:
         plain_out, viewed_out = Path(tmp) / "plain", Path(tmp) / "viewed"
-        plain = _run(seconds, plain_out, ["--set", "camera.stream_hz=0"])
-        _finish(plain, timeout_s)
+        with _teleop_run(seconds, plain_out, ["--set", "camera.stream_hz=0"]) as plain:
+            _wait(plain, timeout_s)
         port = free_tcp_port()
-        viewed = _run(seconds, viewed_out, ["--view", "--view-port", str(port)])
-        latencies = asyncio.run(
-            _collect_latencies(
-                f"ws://127.0.0.1:{port}",
-                lambda: viewed.poll() is not None,
-                time.monotonic() + 60,
+        with _teleop_run(seconds, viewed_out, ["--view", "--view-port", str(port)]) as viewed:
+            latencies = asyncio.run(
+                _collect_latencies(
+                    f"ws://127.0.0.1:{port}",
+                    lambda: viewed.poll() is not None,
+                    time.monotonic() + 60,
+                )
             )
-        )
-        _finish(viewed, timeout_s)
+            _wait(viewed, timeout_s)
         without = _loop_of(json.loads((plain_out / "summary.json").read_text()))
         with_view = _loop_of(json.loads((viewed_out / "summary.json").read_text()))
     median_s, p99_s = median_p99(latencies)

@@ -11,7 +11,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from zenoh_teleop.common.app.launcher import RunAborted
 from zenoh_teleop.common.config import ConfigError, list_scenarios, load_scenario
@@ -36,7 +36,12 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
         metavar="SECTION.KEY=VALUE",
         help="override a config key with a TOML value, e.g. --set 'operator.f_op=[-5, 5, 10]'",
     )
-    p.add_argument("--duration", type=float, default=None, help="simulated duration (s)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="run length (s): simulated time with --sim-time, else real time",
+    )
 
 
 def _add_session_args(p: argparse.ArgumentParser) -> None:
@@ -63,8 +68,20 @@ def _net(args: argparse.Namespace, mode: str | None = None) -> Any:
     )
 
 
+class UsageError(Exception):
+    """A command line argparse refused: :func:`main` prints it as one line, exit 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (``teleop <cmd>: <message> (see teleop <cmd> --help)``)
+    instead of the whole usage; subcommand parsers are of this class too."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="teleop", description="Bilateral teleoperation with visual motion observers over Zenoh"
     )
     parser.add_argument("--version", action="version", version=f"teleop {_version()}")
@@ -309,6 +326,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         require_foxglove()
         if args.sim_time:
             raise ConfigError("--view needs real time: drop --sim-time")
+        if args.netns:  # the view would listen in the console's namespace: no browser there
+            raise ConfigError(
+                "--view with --netns is not supported: the view would listen inside the "
+                "run's network namespaces, out of a browser's reach"
+            )
+    if not 1 <= args.view_port <= 65535:
+        raise ConfigError(f"--view-port {args.view_port}: must be in 1..65535")
     scenario = load_scenario(args.scenario, args.overrides, args.duration)
     if args.netns:
         from zenoh_teleop.common.system.netns import netns_available
@@ -402,7 +426,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
         stream_hz=scenario.camera.stream_hz,
     )
     status = run_node_process(scenario, opts, build_role, stop)
-    if status == 3:
+    if status == ExitCode.NO_PEER:
         print(
             f"teleop {args.command}: the peer never appeared (see {out}/telemetry)", file=sys.stderr
         )
@@ -579,6 +603,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from zenoh_teleop.common.record.telemetry import TelemetryError, export_mcap
+    from zenoh_teleop.common.system.disk import is_disk_full
 
     if args.layout is not None:
         from zenoh_teleop.common.app.view import require_foxglove
@@ -586,7 +611,13 @@ def _cmd_export(args: argparse.Namespace) -> int:
         require_foxglove()
         from zenoh_teleop.common.record.foxglove_export import layout
 
-        args.layout.write_text(layout().to_json() + "\n")
+        try:
+            args.layout.write_text(layout().to_json() + "\n")
+        except OSError as exc:
+            if is_disk_full(exc):
+                raise
+            print(f"teleop export: cannot write {args.layout}: {_reason(exc)}", file=sys.stderr)
+            return ExitCode.BAD_INPUT
         print(args.layout)
         if args.run_dir is None:
             return ExitCode.OK
@@ -599,15 +630,29 @@ def _cmd_export(args: argparse.Namespace) -> int:
         return ExitCode.BAD_INPUT
     out = args.mcap if args.mcap is not None else args.run_dir / "run.mcap"
     try:
-        typed = _typed_export(args.run_dir, logs, out)
-        if not typed:
-            export_mcap(logs, out)
-    except (TelemetryError, OSError, KeyError, ValueError) as exc:
-        out.unlink(missing_ok=True)
+        try:
+            typed = _typed_export(args.run_dir, logs, out)
+            if not typed:
+                export_mcap(logs, out)
+        except BaseException:  # whatever stopped it (Ctrl-C too): no half-written file
+            out.unlink(missing_ok=True)
+            raise
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise
+        path = exc.filename if exc.filename is not None else out
+        print(f"teleop export: cannot write {path}: {_reason(exc)}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    except (TelemetryError, KeyError, ValueError, TypeError, IndexError) as exc:
         print(f"teleop export: cannot export {args.run_dir}: {_one_line(exc)}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     print(out)
     return ExitCode.OK
+
+
+def _reason(exc: OSError) -> str:
+    """The OS's reason without the path (``No such file or directory``)."""
+    return exc.strerror or _one_line(exc)
 
 
 def _typed_export(run_dir: Path, logs: dict[str, Path], out: Path) -> bool:
@@ -711,7 +756,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if unknown is not None:
         print(unknown, file=sys.stderr)
         return ExitCode.BAD_INPUT
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(exc, file=sys.stderr)
+        return ExitCode.BAD_INPUT
     args.argv = argv
     try:
         if args.command == "run":

@@ -152,8 +152,9 @@ def _start(cmd: list[str], log: IO[bytes]) -> subprocess.Popen[bytes]:
     )
 
 
-def _stop(procs: dict[str, subprocess.Popen[bytes]], roles: tuple[str, ...]) -> None:
-    """SIGTERM the given children's process groups, then SIGKILL whatever is left."""
+def stop_groups(procs: dict[str, subprocess.Popen[bytes]], roles: tuple[str, ...]) -> None:
+    """SIGTERM the given children's process groups, then SIGKILL whatever is left after
+    :data:`STOP_TIMEOUT_S` (children started with ``start_new_session=True``)."""
     for role in roles:
         p = procs.get(role)
         if p is not None and p.poll() is None:
@@ -274,7 +275,9 @@ def run_distributed(
             hosts.callback(watch.close)
             statuses = _Statuses(session, sid)
             hosts.callback(statuses.close)
-            hosts.callback(_stop, procs, roles)  # first out: children stop before the hosts go
+            hosts.callback(
+                stop_groups, procs, roles
+            )  # first out: children stop before the hosts go
             for role in roles:
                 with open(out / "logs" / f"{role}.log", "wb") as log:
                     procs[role] = _start(wrap(role, commands[role]), log)
@@ -282,7 +285,7 @@ def run_distributed(
                 view_cmd = [*teleop_command(), "view", "--run", str(out), "--port", str(view_port)]
                 with open(out / "logs" / "view.log", "wb") as log:
                     observers["view"] = _start(view_cmd, log)
-                hosts.callback(_stop, observers, ("view",))
+                hosts.callback(stop_groups, observers, ("view",))
             try:
                 if foreground is None:
                     aborted = _supervise(scenario, out, procs, watch, statuses, bar)
@@ -297,8 +300,8 @@ def run_distributed(
     except KeyboardInterrupt as exc:  # before the children started
         aborted = interrupt_reason(exc)
     finally:
-        _stop(procs, roles)
-        _stop(observers, tuple(observers))
+        stop_groups(procs, roles)
+        stop_groups(observers, tuple(observers))
         exit_codes = {role: p.returncode for role, p in procs.items()}
         if bar is not None:
             bar.close()

@@ -10,7 +10,9 @@ Zenoh config (``--zenoh-config``), whose ACL lets it subscribe and nothing else.
 Rates: of the 500 Hz state streams, the first message after each ``STATE_PERIOD_S`` is
 decoded (a bad one is counted and dropped, and the next one tried) and forwarded, the others
 are counted only; images as they come (``[camera] stream_hz``); statuses at ~2 Hz. Zenoh
-callbacks never block: a foxglove-sdk log call only queues.
+callbacks never block: a foxglove-sdk log call only queues; and never raise: a message that
+fails while being forwarded is counted (``dropped``) and dropped, and the counts are the
+view's exit line.
 """
 
 from __future__ import annotations
@@ -97,7 +99,8 @@ class ViewCounters:
     states: int = 0
     images: int = 0
     statuses: int = 0
-    rejected: int = 0
+    rejected: int = 0  # failed to decode
+    dropped: int = 0  # decoded, but raised while being forwarded (logged once per kind)
     forwarded_states: int = 0
     arm_frames: int = 0
     humans: int = 0
@@ -129,13 +132,37 @@ class LiveView:
         self._decoders: dict[str, StateDecoder] = {role: StateDecoder(sid, role) for role in ROLES}
         self._next_state_ns: dict[str, int] = dict.fromkeys(ROLES, 0)
         self._delays: dict[str, float | None] = {"m2s_ms": None, "s2m_ms": None}
-        self._subs = [
-            *(session.declare_subscriber(state_key(sid, r), self._state_handler(r)) for r in ROLES),
-            *(session.declare_subscriber(image_key(sid, r), self._on_image) for r in ROLES),
-            session.declare_subscriber(f"teleop/{sid}/slave/arm", self._on_arm),
-            session.declare_subscriber(human_key(sid), self._on_human),
-            session.declare_subscriber(status_key(sid, "*"), self._on_status),
+        self._reported: set[str] = set()
+        handlers = [
+            *((state_key(sid, r), self._state_handler(r)) for r in ROLES),
+            *((image_key(sid, r), self._on_image) for r in ROLES),
+            (f"teleop/{sid}/slave/arm", self._on_arm),
+            (human_key(sid), self._on_human),
+            (status_key(sid, "*"), self._on_status),
         ]
+        self._subs = [session.declare_subscriber(k, self._guarded(h)) for k, h in handlers]
+
+    def _guarded(self, handler: Callable[[zenoh.Sample], None]) -> Callable[[zenoh.Sample], None]:
+        """``handler`` that never raises into Zenoh: a message it fails on is counted in
+        ``dropped`` and dropped (the first failure of each kind is logged on stderr)."""
+
+        def guarded(sample: zenoh.Sample) -> None:
+            try:
+                handler(sample)
+            except Exception as exc:
+                with self._lock:
+                    self.counters.dropped += 1
+                    first = type(exc).__name__ not in self._reported
+                    self._reported.add(type(exc).__name__)
+                if first:
+                    print(
+                        f"teleop view: dropped a message on {sample.key_expr}: "
+                        f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+
+        return guarded
 
     def _state_handler(self, role: str) -> Callable[[zenoh.Sample], None]:
         def on_state(sample: zenoh.Sample) -> None:
@@ -289,5 +316,6 @@ def run_view(
         session.close()
         server.stop()
         channels.close()
-    print(f"teleop view: {json.dumps(view.counters.__dict__)}", file=sys.stderr)
+    counts = {**view.counters.__dict__, "dropped_predictions": channels.dropped_predictions}
+    print(f"teleop view: {json.dumps(counts)}", file=sys.stderr)
     return 0

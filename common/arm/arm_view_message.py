@@ -9,13 +9,14 @@ frame ``g_wo`` (the EKF's), ``surf_true`` the true one; ``links`` the link frame
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Final
 
 import msgpack
 import numpy as np
 from numpy.typing import NDArray
+
+from zenoh_teleop.common.math.checks import finite_floats
 
 ARM_VIEW_SCHEMA: Final = 1
 MAX_LINKS: Final = 32
@@ -49,15 +50,6 @@ def encode_arm_view(msg: ArmViewMessage) -> bytes:
     )
 
 
-def _floats(value: object, n: int | None = None) -> list[float] | None:
-    if not isinstance(value, list) or (n is not None and len(value) != n):
-        return None
-    if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
-        return None
-    out = [float(x) for x in value]
-    return out if all(math.isfinite(x) for x in out) else None
-
-
 def decode_arm_view(data: bytes) -> ArmViewMessage | None:
     """The message in ``data``, or None if it is not a valid v1 arm view message."""
     try:
@@ -66,9 +58,9 @@ def decode_arm_view(data: bytes) -> ArmViewMessage | None:
         return None
     if not isinstance(obj, dict) or obj.get("v") != ARM_VIEW_SCHEMA:
         return None
-    times = _floats([obj.get("t"), obj.get("ts")], 2)
-    poses = [_floats(obj.get(k), 16) for k in _POSES]
-    links = _floats(obj.get("links"))
+    times = finite_floats([obj.get("t"), obj.get("ts")], 2)
+    poses = [finite_floats(obj.get(k), 16) for k in _POSES]
+    links = finite_floats(obj.get("links"))
     if times is None or links is None or any(p is None for p in poses):
         return None
     if len(links) % 3 or len(links) > 3 * MAX_LINKS:

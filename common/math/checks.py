@@ -23,3 +23,14 @@ def in_range(value: float, lo: float, hi: float, lo_open: bool = False) -> bool:
 def range_text(lo: float, hi: float, lo_open: bool = False) -> str:
     """The interval as error messages write it: ``[lo, hi]`` or ``(lo, hi]``."""
     return f"{'(' if lo_open else '['}{lo}, {hi}]"
+
+
+def finite_floats(value: object, n: int | None = None) -> list[float] | None:
+    """``value`` as floats if it is a list of finite reals (of length ``n``, if given), else
+    None: the check of a decoded wire message's number arrays."""
+    if not isinstance(value, list) or (n is not None and len(value) != n):
+        return None
+    if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
+        return None
+    floats = [float(x) for x in value]
+    return floats if all(math.isfinite(x) for x in floats) else None

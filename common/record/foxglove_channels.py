@@ -70,7 +70,7 @@ from foxglove.messages import (
 
 from zenoh_teleop.common.arm.arm_view_message import ArmViewMessage
 from zenoh_teleop.common.arm.skeleton import Capsule
-from zenoh_teleop.common.math.geometry import Array, make_pose, pose_from_rotvec
+from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, pose_from_rotvec
 from zenoh_teleop.common.math.quaternion import quat_from_matrix
 from zenoh_teleop.common.vision.camera import PinholeCamera
 from zenoh_teleop.common.vision.image_message import ImageMessage
@@ -81,7 +81,7 @@ TARGET_OFFSET_M = {"master": (-0.5, 0.0, 0.0), "slave": (0.5, 0.0, 0.0)}  # in w
 _SKIN = Color(r=0.85, g=0.65, b=0.5, a=0.8)
 _GREEN = Color(r=0.1, g=0.9, b=0.2, a=1.0)
 _RED = Color(r=0.95, g=0.2, b=0.15, a=1.0)
-_JSON_OBJECT = {"type": "object", "additionalProperties": True}
+JSON_OBJECT = {"type": "object", "additionalProperties": True}  # a JSON channel's schema
 
 
 @dataclass(frozen=True)
@@ -119,13 +119,6 @@ def _transform(parent: str, child: str, g_parent_child: Array, log_ns: int) -> F
     )
 
 
-def _inverse(g: Array) -> Array:
-    out = np.eye(4)
-    out[:3, :3] = g[:3, :3].T
-    out[:3, 3] = -g[:3, :3].T @ g[:3, 3]
-    return out
-
-
 def _finite(values: Sequence[float]) -> list[float | None]:
     return [float(v) if math.isfinite(float(v)) else None for v in values]
 
@@ -144,14 +137,15 @@ class FoxgloveChannels:
         self.image = {r: CompressedImageChannel(f"/{r}/image", context=context) for r in ROLES}
         self.corners = {r: ImageAnnotationsChannel(f"/{r}/corners", context=context) for r in ROLES}
         self.wrench = {
-            r: foxglove.Channel(f"/{r}/wrench", schema=_JSON_OBJECT, context=context) for r in ROLES
+            r: foxglove.Channel(f"/{r}/wrench", schema=JSON_OBJECT, context=context) for r in ROLES
         }
         self.status = {
-            r: foxglove.Channel(f"/{r}/status", schema=_JSON_OBJECT, context=context) for r in ROLES
+            r: foxglove.Channel(f"/{r}/status", schema=JSON_OBJECT, context=context) for r in ROLES
         }
-        self.delay = foxglove.Channel("/link/delay", schema=_JSON_OBJECT, context=context)
+        self.delay = foxglove.Channel("/link/delay", schema=JSON_OBJECT, context=context)
         self.human = SceneUpdateChannel("/slave/human", context=context)
         self._g_est: dict[str, Array] = {}
+        self.dropped_predictions = 0  # frames whose ids are no points of the target model
 
     def close(self) -> None:
         channels: list[Any] = [
@@ -178,29 +172,23 @@ class FoxgloveChannels:
     def estimate(self, role: str, g_co_est: Array, log_ns: int) -> None:
         """The observer's estimate: ``/tf`` (target -> camera_est) and ``/<role>/pose_est``."""
         self._g_est[role] = g_co_est
-        transforms = [
-            self._target(role, log_ns),
-            _transform(f"{role}/target", f"{role}/camera_est", _inverse(g_co_est), log_ns),
-        ]
-        self.tf.log(FrameTransforms(transforms=transforms), log_time=log_ns)
-        self.pose_est[role].log(
-            PoseInFrame(
-                timestamp=_timestamp(log_ns), frame_id=f"{role}/camera", pose=_pose(g_co_est)
-            ),
-            log_time=log_ns,
-        )
+        self._camera_pose(role, "camera_est", self.pose_est[role], g_co_est, log_ns)
 
     def truth(self, role: str, g_co_true: Array, log_ns: int) -> None:
         """The true pose: ``/tf`` (target -> camera) and ``/<role>/pose_true``."""
+        self._camera_pose(role, "camera", self.pose_true[role], g_co_true, log_ns)
+
+    def _camera_pose(
+        self, role: str, child: str, channel: PoseInFrameChannel, g_co: Array, log_ns: int
+    ) -> None:
+        """``/tf`` (world -> target -> ``<role>/<child>``) and ``g_co`` on ``channel``."""
         transforms = [
             self._target(role, log_ns),
-            _transform(f"{role}/target", f"{role}/camera", _inverse(g_co_true), log_ns),
+            _transform(f"{role}/target", f"{role}/{child}", inverse(g_co), log_ns),
         ]
         self.tf.log(FrameTransforms(transforms=transforms), log_time=log_ns)
-        self.pose_true[role].log(
-            PoseInFrame(
-                timestamp=_timestamp(log_ns), frame_id=f"{role}/camera", pose=_pose(g_co_true)
-            ),
+        channel.log(
+            PoseInFrame(timestamp=_timestamp(log_ns), frame_id=f"{role}/camera", pose=_pose(g_co)),
             log_time=log_ns,
         )
 
@@ -221,8 +209,11 @@ class FoxgloveChannels:
         points = [self._points(msg.pixels_px, _GREEN, stamp)]
         model, g_est = self.cameras.get(role), self._g_est.get(role)
         if model is not None and g_est is not None and msg.ids.size:
-            predicted = model.camera.project(g_est, model.points_o[msg.ids])
-            points.append(self._points(predicted, _RED, stamp))
+            if int(msg.ids.max()) < len(model.points_o):
+                predicted = model.camera.project(g_est, model.points_o[msg.ids])
+                points.append(self._points(predicted, _RED, stamp))
+            else:  # ids of points this target does not have (a sender of another layout)
+                self.dropped_predictions += 1
         self.corners[role].log(ImageAnnotations(points=points), log_time=log_ns)
 
     @staticmethod

@@ -4,7 +4,7 @@ The file holds the channels of :mod:`common.record.foxglove_channels` (protobuf,
 foxglove-sdk writes them), fed from the nodes' telemetry rows (estimated and true ``g_co``,
 forces, delays; at ``[run] telemetry_hz``) and from the camera streams a real-time run
 recorded in ``images/<role>.msgpack`` (``[camera] stream_hz``, rendered cameras), plus each
-node's raw rows as JSON on ``/<node>/telemetry`` as before. Messages are written in log-time
+node's raw rows as JSON on ``/<node>/telemetry``. Messages are written in log-time
 order (Unix ns of the rows' ``wall``), so every channel's timestamps are monotonic.
 """
 
@@ -22,15 +22,15 @@ import msgpack
 import numpy as np
 
 from zenoh_teleop.common.record.foxglove_channels import (
+    JSON_OBJECT,
     ROLES,
     CameraModel,
     FoxgloveChannels,
     pose_from_row,
 )
-from zenoh_teleop.common.record.telemetry import TelemetryLog, _json_safe, read_telemetry
+from zenoh_teleop.common.record.telemetry import TelemetryLog, json_safe, read_telemetry
 from zenoh_teleop.common.vision.image_message import decode_image_message
 
-_JSON_OBJECT = {"type": "object", "additionalProperties": True}
 Event = tuple[int, int, Callable[[], None]]  # log time ns, tie-break order, what to log
 
 
@@ -97,7 +97,7 @@ def _image_events(path: Path, channels: FoxgloveChannels) -> Iterator[Event]:
 
 def _raw_events(node: str, path: Path, context: foxglove.Context) -> Iterator[Event]:
     log = read_telemetry(path)
-    channel = foxglove.Channel(f"/{node}/telemetry", schema=_JSON_OBJECT, context=context)
+    channel = foxglove.Channel(f"/{node}/telemetry", schema=JSON_OBJECT, context=context)
     wall = log.columns.get("wall")
     if wall is None:
         return
@@ -106,7 +106,7 @@ def _raw_events(node: str, path: Path, context: foxglove.Context) -> Iterator[Ev
         if not math.isfinite(float(wall[i])):
             continue
         ns = round(float(wall[i]) * 1e9)
-        row = {k: _json_safe(_plain(log.columns[k][i])) for k in keys}
+        row = {k: json_safe(_plain(log.columns[k][i])) for k in keys}
         yield ns, 2, functools.partial(channel.log, row, log_time=ns)
 
 

@@ -336,14 +336,14 @@ def _column(values: list[Any]) -> np.ndarray:
 # --- MCAP export -------------------------------------------------------------------------
 
 
-def _json_safe(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """JSON has no NaN or infinity: they become null."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, bytes):
         return value.hex()
     return value
@@ -439,7 +439,7 @@ def _timed_messages(
             break
         channel = row_channel if kind == "row" else event_channel
         last_ns = _time_ns(record, last_ns)
-        data = json.dumps(_json_safe(record), allow_nan=False, separators=(",", ":")).encode()
+        data = json.dumps(json_safe(record), allow_nan=False, separators=(",", ":")).encode()
         yield last_ns, channel, sequence[channel], data
         sequence[channel] += 1
 
@@ -465,7 +465,7 @@ def export_mcap(logs: Mapping[str, Path], out_path: Path) -> None:
             _, header, _ = _iter_log(path)
             writer.add_metadata(
                 f"{node}/header",
-                {str(k): json.dumps(_json_safe(v), allow_nan=False) for k, v in header.items()},
+                {str(k): json.dumps(json_safe(v), allow_nan=False) for k, v in header.items()},
             )
             row_schema = writer.register_schema(
                 name=f"zenoh_teleop.{node}.TelemetryRow",

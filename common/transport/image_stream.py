@@ -14,15 +14,15 @@ from dataclasses import dataclass
 
 import zenoh
 
-from zenoh_teleop.common.transport.net import NetConfig, _check_chunk, open_session
+from zenoh_teleop.common.transport.net import NetConfig, check_chunk, open_session
 
 __all__ = ["ZenohImageSink", "ZenohImageStream", "image_key", "worker_net"]
 
 
 def image_key(sid: str, role: str) -> str:
     """Key of a node's camera stream: ``teleop/<sid>/<role>/image``."""
-    _check_chunk("sid", sid)
-    _check_chunk("role", role)
+    check_chunk("sid", sid)
+    check_chunk("role", role)
     return f"teleop/{sid}/{role}/image"
 
 

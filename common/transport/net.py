@@ -250,7 +250,8 @@ def open_session(net: NetConfig, round_trip_s: float = 0.0) -> zenoh.Session:
         raise NetError(_describe_open_error(net, str(exc)), str(exc)) from None
 
 
-def _check_chunk(name: str, value: str) -> None:
+def check_chunk(name: str, value: str) -> None:
+    """NetConfigError unless ``value`` can be one chunk of a key expression."""
     if not isinstance(value, str) or not value or _KEY_CHUNK_FORBIDDEN & set(value):
         raise NetConfigError(
             f"{name}: {value!r} must be a non-empty key chunk without any of '/ * $ ? #' or spaces"
@@ -259,15 +260,15 @@ def _check_chunk(name: str, value: str) -> None:
 
 def state_key(sid: str, role: str) -> str:
     """Key a node publishes its state on: ``teleop/<sid>/<role>/state``."""
-    _check_chunk("sid", sid)
-    _check_chunk("role", role)
+    check_chunk("sid", sid)
+    check_chunk("role", role)
     return f"teleop/{sid}/{role}/state"
 
 
 def net_state_key(sid: str, role: str) -> str:
     """Key the link relay republishes ``role``'s state on: ``teleop/<sid>/net/<role>/state``."""
-    _check_chunk("sid", sid)
-    _check_chunk("role", role)
+    check_chunk("sid", sid)
+    check_chunk("role", role)
     return f"teleop/{sid}/net/{role}/state"
 
 
@@ -278,8 +279,8 @@ def alive_key(sid: str, role: str, incarnation: int) -> str:
     process
     from its dead predecessor, whose last states may still be in the link.
     """
-    _check_chunk("sid", sid)
-    _check_chunk("role", role)
+    check_chunk("sid", sid)
+    check_chunk("role", role)
     if isinstance(incarnation, bool) or not isinstance(incarnation, int) or incarnation < 1:
         raise NetConfigError(f"incarnation: {incarnation!r} must be an int >= 1")
     return f"teleop/{sid}/alive/{role}/{incarnation}"
@@ -288,8 +289,8 @@ def alive_key(sid: str, role: str, incarnation: int) -> str:
 def command_key(sid: str, role: str) -> str:
     """Operator commands to ``role`` (``common.transport.commands``):
     ``teleop/<sid>/cmd/<role>``."""
-    _check_chunk("sid", sid)
-    _check_chunk("role", role)
+    check_chunk("sid", sid)
+    check_chunk("role", role)
     return f"teleop/{sid}/cmd/{role}"
 
 
@@ -329,7 +330,7 @@ def wait_matched(publisher: zenoh.Publisher, timeout_s: float) -> bool:
 
 def human_key(sid: str) -> str:
     """The tracked human's skeleton stream (``common.arm.human``): ``teleop/<sid>/human``."""
-    _check_chunk("sid", sid)
+    check_chunk("sid", sid)
     return f"teleop/{sid}/human"
 
 
@@ -370,7 +371,7 @@ class LivelinessWatch:
     """
 
     def __init__(self, session: zenoh.Session, sid: str, history: bool = True) -> None:
-        _check_chunk("sid", sid)
+        check_chunk("sid", sid)
         self._prefix = f"teleop/{sid}/alive/"
         # role -> incarnations in the order their tokens appeared (dicts keep insertion order)
         self._alive: dict[str, dict[int, None]] = {}

@@ -23,13 +23,14 @@ bad message gives None and the caller counts it. Pure: numpy and msgpack only.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Final
 
 import msgpack
 import numpy as np
 from numpy.typing import NDArray
+
+from zenoh_teleop.common.math.checks import finite_floats
 
 IMAGE_SCHEMA: Final = 1
 MAX_POINTS: Final = 4096
@@ -71,15 +72,6 @@ def encode_image_message(msg: ImageMessage) -> bytes:
     )
 
 
-def _finite_floats(value: object, n: int | None) -> list[float] | None:
-    if not isinstance(value, list) or (n is not None and len(value) != n):
-        return None
-    if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
-        return None
-    floats = [float(x) for x in value]
-    return floats if all(math.isfinite(x) for x in floats) else None
-
-
 def decode_image_message(data: bytes) -> ImageMessage | None:
     """The message in ``data``, or None if it is not a valid v1 image message."""
     try:
@@ -89,18 +81,18 @@ def decode_image_message(data: bytes) -> ImageMessage | None:
     if not isinstance(obj, dict) or obj.get("v") != IMAGE_SCHEMA or obj.get("role") not in _ROLES:
         return None
     t, ts, w, h = obj.get("t"), obj.get("ts"), obj.get("w"), obj.get("h")
-    times = _finite_floats([t, ts], 2)
+    times = finite_floats([t, ts], 2)
     if times is None:
         return None
     if not all(isinstance(s, int) and 0 < s <= MAX_IMAGE_SIDE_PX for s in (w, h)):
         return None
-    g = _finite_floats(obj.get("g"), 16)
+    g = finite_floats(obj.get("g"), 16)
     ids = obj.get("ids")
     if g is None or not isinstance(ids, list) or len(ids) > MAX_POINTS:
         return None
     if not all(isinstance(i, int) and 0 <= i < MAX_POINTS for i in ids):
         return None
-    px = _finite_floats(obj.get("px"), 2 * len(ids))
+    px = finite_floats(obj.get("px"), 2 * len(ids))
     jpeg = obj.get("jpeg")
     if px is None or not isinstance(jpeg, bytes) or len(jpeg) > MAX_JPEG_BYTES:
         return None

@@ -119,3 +119,27 @@ def test_a_bad_arm_message_gives_none() -> None:
     assert decode_arm_view(good) is not None
     assert decode_arm_view(good[:-3]) is None
     assert decode_arm_view(b"\x93\x01\x02\x03") is None
+
+
+def test_ids_beyond_the_target_points_drop_the_prediction_only(
+    tmp_path: Path, protobuf_class: Any
+) -> None:
+    """A frame's ids are checked against the target model's points (4 here), not only
+    against the wire limit: a bad one costs the predicted corners, counted, never a raise."""
+    g_co = pose_from_rotvec(np.array([0.0, 0.0, 1.0]), np.zeros(3))
+    frame = ImageMessage(
+        "master", 1.0, 0.0, 160, 120, g_co, np.array([0, 4000]),
+        np.array([[1.0, 2.0], [3.0, 4.0]]), b"",
+    )  # fmt: skip
+    counts: list[int] = []
+
+    def log(ch: FoxgloveChannels) -> None:
+        ch.estimate("master", g_co, 1)
+        ch.camera_frame(frame, 2)
+        counts.append(ch.dropped_predictions)
+
+    got = _logged(tmp_path, protobuf_class, log)
+    (detected,) = got["/master/corners"][0].points  # the detected points, no predicted ones
+    assert len(detected.points) == 2
+    assert counts == [1]
+    assert "/master/pose_true" in got
