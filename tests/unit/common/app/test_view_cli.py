@@ -201,3 +201,13 @@ def test_an_argument_argparse_refuses_is_one_line(
     assert len(err) == 1, err
     assert err[0].startswith(f"teleop {command}: ") and words in err[0], err
     assert f"see teleop {command} --help" in err[0], err
+
+
+def test_run_help_says_duration_bounds_real_time_runs_too(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "simulated duration" not in text
+    assert "run length (s): simulated time with --sim-time, else real time" in text
