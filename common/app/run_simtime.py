@@ -12,6 +12,7 @@ from zenoh_teleop.common.record.run_folder import prepare_run_dir, telemetry_dir
 from zenoh_teleop.common.record.summary import build_summary, delay_stats_ms
 from zenoh_teleop.common.record.telemetry import read_telemetry
 from zenoh_teleop.common.runtime.lockstep import LockstepResult, run_lockstep
+from zenoh_teleop.common.system.lifetime import deferred_stop_signals, interrupt_reason
 
 
 def summarize_lockstep(scenario: Scenario, result: LockstepResult) -> dict[str, Any]:
@@ -55,7 +56,8 @@ def run_simtime(
     """Run in simulated time and write config, telemetry, summary and plots into ``out``.
 
     Interrupted (Ctrl-C, SIGTERM), the partial summary and plots are written all the same
-    and :class:`~zenoh_teleop.common.app.launcher.RunAborted` is raised.
+    and :class:`~zenoh_teleop.common.app.launcher.RunAborted` is raised; interrupted while
+    the plots are drawn, the summary says so and the remaining plots are skipped.
     """
     prepare_run_dir(out, scenario)
     bar = ProgressBar(f"{scenario.name} (sim time)") if show_progress else None
@@ -70,14 +72,26 @@ def run_simtime(
     if bar is not None:
         bar.update(result.sim_time_s, scenario.run.duration_s, f"t={result.sim_time_s:6.1f} s")
         bar.close()
-    summary = summarize_lockstep(scenario, result)
-    write_summary(out, summary)
-    if plots:
-        from zenoh_teleop.common.record.plots import plot_run
+    aborted = result.interrupted
+    summary: dict[str, Any] | None = None
+    try:
+        with deferred_stop_signals():  # the summary is written whole, whatever arrives
+            summary = summarize_lockstep(scenario, result)
+            write_summary(out, summary)
+        if plots:
+            from zenoh_teleop.common.record.plots import plot_run
 
-        plot_run(out)
-    if result.interrupted:
+            plot_run(out)
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM after the run: stop drawing
+        if summary is None:
+            raise  # not reached: signals wait while the summary is built
+        aborted = aborted or f"{interrupt_reason(exc)} while drawing the plots"
+        with deferred_stop_signals():
+            summary["aborted"] = aborted
+            write_summary(out, summary)
+    assert summary is not None
+    if aborted:
         from zenoh_teleop.common.app.launcher import RunAborted
 
-        raise RunAborted(f"{result.interrupted} at t={result.sim_time_s:.2f} s", summary)
+        raise RunAborted(f"{aborted} at t={result.sim_time_s:.2f} s", summary)
     return summary

@@ -126,7 +126,8 @@ class CouplingEndpoint:
 
     def deliver(self, payload: object, recv_wall_s: float) -> StateMessage | None:
         """Validate a payload; the accepted message becomes the newest peer state (else None)."""
-        msg = self.decoder.decode(payload, recv_wall_s)
+        # the decoder's future-timestamp and order checks compare the peer's clock with ours
+        msg = self.decoder.decode(payload, recv_wall_s + self.peer_clock_offset_s)
         if msg is None:
             return None
         if recv_wall_s - msg.t + self.peer_clock_offset_s > self.max_age_s:
@@ -162,7 +163,9 @@ class CouplingEndpoint:
         mode = self.supervisor.mode
         if mode == "hold" and previous != "hold":
             self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
-        elif mode == "align" and previous == "hold" and self.peer is not None:
+        elif mode == "align" and previous == "hold" and alpha == 0.0 and self.peer is not None:
+            # only once the coupling had faded out: re-basing while α > 0 would drop the
+            # coupling force α·K·gap in one tick; a shorter hold resumes its ramp from α
             self.rebase = ReengageOffset.at(
                 now,
                 own.p_co,

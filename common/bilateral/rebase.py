@@ -5,7 +5,9 @@ hold spring; the slave settles against its environment). Re-engaging on the raw 
 command ``K · gap`` at once: with the default 30 N/m and a 1.6 m gap that is 48 N, far
 beyond anything the operator felt before the loss. Instead, on entering ``align`` after a
 loss each side shifts its own pose, as the coupling laws see it, by the gap it measured at
-that moment, so the coupling's position and attitude error start at zero:
+that moment, so the coupling's position and attitude error start at zero (only when the
+coupling had faded out completely, α = 0: re-basing a partly faded coupling would drop its
+force in one tick; a hold shorter than ``fade_s`` resumes the ramp from its α instead):
 
     p'(t) = p(t) - (1 - s(t)) · Δp,    ζ'(t) = ζ(t) - (1 - s(t)) · Δζ,
     Δp = p(t_a) - p_peer(t_a),         Δζ = ζ(t_a) - ζ_peer(t_a),

@@ -89,3 +89,42 @@ class ClockOffsetEstimator:
             return None
         best = min(self._samples, key=lambda s: s.delay_s)
         return OffsetEstimate(best.offset_s, best.delay_s / 2.0, self.accepted)
+
+
+class AppliedOffset:
+    """The offset a node applies to its peer's timestamps (s), gated and slewed.
+
+    An estimate counts only if its uncertainty is at most ``max_uncertainty_s`` (else it is
+    counted in ``refused``). The first one is applied as it is (two hosts may be seconds
+    apart); after that the applied offset moves towards each new estimate by at most
+    ``max_step_s`` per update (a larger jump is counted in ``slewed``), so one wrong exchange
+    (a forged or badly queued reply) can neither mark every state stale nor let an old
+    backlog through. Real clocks drift by microseconds per second, far below any sane step.
+    """
+
+    def __init__(self, max_uncertainty_s: float = 0.05, max_step_s: float = 0.01) -> None:
+        if not max_uncertainty_s > 0.0 or not max_step_s > 0.0:
+            raise ValueError("max_uncertainty_s and max_step_s must be > 0")
+        self.max_uncertainty_s = max_uncertainty_s
+        self.max_step_s = max_step_s
+        self.offset_s = math.nan  # NaN until the first accepted estimate
+        self.refused = 0
+        self.slewed = 0
+
+    def update(self, estimate: OffsetEstimate) -> float:
+        """Take an estimate; returns the applied offset (s; NaN while none was accepted)."""
+        if not (math.isfinite(estimate.offset_s) and estimate.uncertainty_s >= 0.0):
+            self.refused += 1
+            return self.offset_s
+        if estimate.uncertainty_s > self.max_uncertainty_s:
+            self.refused += 1
+            return self.offset_s
+        if math.isnan(self.offset_s):
+            self.offset_s = estimate.offset_s
+            return self.offset_s
+        step = estimate.offset_s - self.offset_s
+        if abs(step) > self.max_step_s:
+            self.slewed += 1
+            step = math.copysign(self.max_step_s, step)
+        self.offset_s += step
+        return self.offset_s

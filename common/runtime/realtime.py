@@ -45,7 +45,7 @@ from typing import Any
 from zenoh_teleop.common.bilateral.messages import Role, new_incarnation, peer_of
 from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.config.errors import ExitCode
-from zenoh_teleop.common.math.clock_offset import corrected_delay_s
+from zenoh_teleop.common.math.clock_offset import AppliedOffset, corrected_delay_s
 from zenoh_teleop.common.math.reservoir import Reservoir
 from zenoh_teleop.common.node.base import EndpointNode
 from zenoh_teleop.common.record.telemetry import TelemetryWriter
@@ -259,6 +259,7 @@ class _NodeIo:
     writer: TelemetryWriter
     wall: Callable[[], float] = time.time
     clock: ClockSync | None = None
+    applied_offset: AppliedOffset = field(default_factory=AppliedOffset)
     rejection_log: RateLimitedLog = field(default_factory=lambda: RateLimitedLog("messages"))
     command_log: RateLimitedLog = field(default_factory=lambda: RateLimitedLog("commands"))
     bad_commands: dict[str, int] = field(default_factory=dict)
@@ -361,14 +362,21 @@ def _loop(
 
 
 def _log_clock(node: EndpointNode, io: _NodeIo, offset_s: float) -> float:
-    """A telemetry event with the clock offset estimate; returns its offset (s), or the last."""
+    """A telemetry event with the clock offset estimate and the offset applied after the gate
+    (common.math.clock_offset.AppliedOffset); returns the applied offset (s), or the last."""
     est = io.clock.estimate() if io.clock is not None else None
     if est is None:
         return offset_s
+    applied = io.applied_offset.update(est)
     io.writer.event(
-        "clock", wall=io.wall(), t=node.t_s, offset_s=est.offset_s, uncertainty_s=est.uncertainty_s
+        "clock",
+        wall=io.wall(),
+        t=node.t_s,
+        offset_s=est.offset_s,
+        uncertainty_s=est.uncertainty_s,
+        applied_offset_s=applied,
     )
-    return est.offset_s
+    return applied
 
 
 def _status(node: EndpointNode, delays: Reservoir) -> dict[str, Any]:
@@ -422,7 +430,13 @@ class LoopRecord:
         if self.corrected_delays_s:
             out["peer_delay_corrected_ms"] = _delay_stats_ms(self.corrected_delays_s)
         if self.io is not None and self.io.clock is not None:
-            out["clock"] = self.io.clock.report()
+            gate = self.io.applied_offset
+            out["clock"] = {
+                **self.io.clock.report(),
+                "applied_offset_s": None if math.isnan(gate.offset_s) else gate.offset_s,
+                "estimates_refused": gate.refused,
+                "estimates_slewed": gate.slewed,
+            }
         if self.io is not None:
             out["engage_requests"] = self.io.engage_requests
             out["bad_commands"] = self.io.bad_commands

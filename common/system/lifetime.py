@@ -25,6 +25,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from types import FrameType
 from typing import Any
 
@@ -79,6 +80,31 @@ class StopSignals:
     @staticmethod
     def _raise(signum: int, _frame: FrameType | None) -> None:
         raise Terminated(signal.Signals(signum).name)
+
+
+STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM, signal.SIGHUP})
+
+
+@contextlib.contextmanager
+def deferred_stop_signals() -> Iterator[None]:
+    """Ctrl-C, SIGTERM and SIGHUP wait until the block ends, then act as usual.
+
+    For short work that must not be cut in half (writing a run's summary). Main thread only;
+    elsewhere the block runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []  # a thread mask would not do: Zenoh's threads would take them
+    previous = {sig: signal.signal(sig, lambda n, _f: pending.append(n)) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            if handler is not None:
+                signal.signal(sig, handler)
+        if pending:
+            signal.raise_signal(pending[0])  # now handled as it would have been
 
 
 def parent_pid_from_env() -> int | None:

@@ -122,10 +122,14 @@ def test_start_up_ramp_leaves_the_slave_hold_spring_out() -> None:
 
 
 def engage_then_lose(
-    slave: CouplingEndpoint, master: CouplingEndpoint, clock: list[float], own: RobotState
+    slave: CouplingEndpoint,
+    master: CouplingEndpoint,
+    clock: list[float],
+    own: RobotState,
+    faded: bool = True,
 ) -> float:
-    """Engage the slave on a master at rest at ``own``, then cut the link until it holds;
-    returns the time of the last tick."""
+    """Engage the slave on a master at rest at ``own``, then cut the link until it holds (and,
+    if ``faded``, until the coupling has faded out); returns the time of the last tick."""
     dt = 1.0 / 500.0
     k = 0
     while slave.supervisor.mode != "engaged":
@@ -133,7 +137,7 @@ def engage_then_lose(
         slave.deliver(master.message(clock[0], own, Wrench(ZERO, ZERO)), clock[0])
         slave.control(own, dt)
         k += 1
-    while slave.supervisor.mode != "hold":
+    while slave.supervisor.mode != "hold" or (faded and slave.supervisor.alpha > 0.0):
         clock[0] = k * dt
         slave.control(own, dt)
         k += 1
@@ -167,6 +171,27 @@ def test_reengaging_after_a_loss_rebases_on_the_peer_and_closes_the_gap_slowly()
     assert max(forces) > 0.5 * k_p * 1.6  # it does close the gap in the end
 
 
+def test_a_hold_shorter_than_the_fade_resumes_its_ramp_without_a_force_jump() -> None:
+    """Fresh state back while α > 0: no re-base (it would drop α·K·gap in one tick)."""
+    master, slave, clock = pair()
+    own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
+    t = engage_then_lose(slave, master, clock, own, faded=False)
+    moved = RobotState(np.array([0.0, 0.0, 2.9]), ZERO, ZERO, ZERO)  # 0.1 m on
+    dt = 1.0 / 500.0
+    forces, modes = [], []
+    for _ in range(int(2.0 / dt)):
+        t += dt
+        clock[0] = t
+        slave.deliver(master.message(t, moved, Wrench(ZERO, ZERO)), t)
+        forces.append(float(np.linalg.norm(slave.control(own, dt).force)))
+        modes.append(slave.supervisor.mode)
+    first_align = modes.index("align")
+    assert slave.rebase is None
+    assert 0.0 < slave.supervisor.alpha <= 1.0
+    steps = np.abs(np.diff(forces))
+    assert steps.max() < 0.05, (first_align, steps.max())  # continuous: no drop, no jump
+
+
 def test_reengaging_waits_for_the_dwell_so_a_flickering_link_does_not_flap() -> None:
     master, slave, clock = pair()
     own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
@@ -196,3 +221,18 @@ def test_each_side_tells_the_peer_the_delay_it_measures() -> None:
     assert slave.incoming_delay_s() == 0.125
     master.deliver(slave.message(0.2, own, Wrench(ZERO, ZERO)), 0.2)
     assert master.peer_measured_delay_s() == 0.125
+
+
+def test_a_peer_clock_far_ahead_is_accepted_once_its_offset_is_known() -> None:
+    """A peer host whose clock runs 6 s ahead: its states look 6 s in the future until the
+    clock exchange sets the offset; then the future and age checks use the peer's clock."""
+    master, slave, clock = pair()
+    own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
+    clock[0] = 106.0  # the master's wall clock
+    payload = master.message(0.0, own, Wrench(ZERO, ZERO))
+    assert slave.deliver(payload, 100.01) is None
+    assert slave.decoder.rejections == {"future_timestamp": 1}
+    slave.peer_clock_offset_s = 6.0
+    clock[0] = 106.02
+    assert slave.deliver(master.message(0.002, own, Wrench(ZERO, ZERO)), 100.03) is not None
+    assert abs(slave.incoming_delay_s() - 0.01) < 1e-9

@@ -9,7 +9,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from zenoh_teleop.common.math.clock_offset import (
+    AppliedOffset,
     ClockOffsetEstimator,
+    OffsetEstimate,
     corrected_delay_s,
     ntp_sample,
 )
@@ -83,3 +85,28 @@ def test_a_delay_measured_against_an_offset_clock_is_corrected() -> None:
     true_delay, theta = 0.54, 0.25
     measured = true_delay - theta
     assert corrected_delay_s(measured, theta) == pytest.approx(true_delay)
+
+
+def test_applied_offset_takes_the_first_good_estimate_then_slews() -> None:
+    gate = AppliedOffset(max_uncertainty_s=0.05, max_step_s=0.01)
+    assert math.isnan(gate.update(OffsetEstimate(6.0, 0.2, 1)))  # too uncertain: refused
+    assert gate.refused == 1
+    assert gate.update(OffsetEstimate(6.0, 0.001, 2)) == 6.0  # hosts seconds apart: at once
+    # one wrong exchange claiming 0 s moves the applied offset by one step only
+    assert gate.update(OffsetEstimate(0.0, 0.0001, 3)) == pytest.approx(5.99)
+    assert gate.slewed == 1
+    assert gate.update(OffsetEstimate(5.995, 0.001, 4)) == pytest.approx(5.995)  # small: taken
+    assert math.isfinite(gate.update(OffsetEstimate(math.nan, 0.001, 5)))
+    assert gate.refused == 2
+
+
+@given(st.lists(st.floats(-10.0, 10.0), min_size=1, max_size=50))
+def test_applied_offset_never_moves_more_than_one_step_after_the_first(
+    offsets: list[float],
+) -> None:
+    gate = AppliedOffset(max_uncertainty_s=0.05, max_step_s=0.01)
+    previous = gate.update(OffsetEstimate(offsets[0], 0.0, 1))
+    for k, off in enumerate(offsets[1:], start=2):
+        applied = gate.update(OffsetEstimate(off, 0.0, k))
+        assert abs(applied - previous) <= 0.01 + 1e-12
+        previous = applied

@@ -12,7 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from zenoh_teleop.common.system.lifetime import StopSignals, Terminated, interrupt_reason
+from zenoh_teleop.common.system.lifetime import (
+    StopSignals,
+    Terminated,
+    deferred_stop_signals,
+    interrupt_reason,
+)
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -80,3 +85,16 @@ def test_a_child_dies_when_its_parent_is_killed_with_9() -> None:
         if parent.poll() is None:
             parent.kill()
             parent.wait()
+
+
+def test_deferred_stop_signals_act_when_the_block_ends() -> None:
+    done = []
+    stops = StopSignals()
+    try:
+        with stops, pytest.raises(Terminated), deferred_stop_signals():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)  # a signal that is not deferred would be raised here
+            done.append("whole")
+    finally:
+        stops.restore()  # leaving the block ignores SIGTERM until then (children inherit it)
+    assert done == ["whole"]
