@@ -37,14 +37,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from zenoh_teleop.common.config.errors import ConfigError
+from zenoh_teleop.common.system.commands import Runner, first_line, run_command
 from zenoh_teleop.netem.policy import LinkDirectionSpec
-
-Runner = Callable[[Sequence[str]], "subprocess.CompletedProcess[str]"]
 
 DEFAULT_SUBNET = "192.0.2.0/24"  # TEST-NET-1 (RFC 5737): never a real host
 DEV_A = "veth-a"
 DEV_B = "veth-b"
-_COMMAND_TIMEOUT_S = 10.0
 _NS_NAME_MAX = 32
 
 
@@ -54,18 +52,6 @@ class KernelNetemError(RuntimeError):
 
 class KernelSpecError(ConfigError):
     """A LinkDirectionSpec cannot be expressed as ``tc netem`` arguments."""
-
-
-def run_command(args: Sequence[str]) -> subprocess.CompletedProcess[str]:
-    """Run ``args`` (no shell), capturing text output; never raises on a non-zero exit."""
-    return subprocess.run(
-        list(args), capture_output=True, text=True, timeout=_COMMAND_TIMEOUT_S, check=False
-    )
-
-
-def _first_line(text: str) -> str:
-    lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
-    return lines[0] if lines else ""
 
 
 def _probe_netns_name() -> str:
@@ -102,7 +88,7 @@ def netem_available(
     except (OSError, subprocess.SubprocessError) as exc:
         return unavailable(f"cannot run ip: {exc}")
     if made.returncode != 0:
-        return unavailable(f"cannot create a network namespace ({_first_line(made.stderr)})")
+        return unavailable(f"cannot create a network namespace ({first_line(made.stderr)})")
     try:
         probe = runner(
             ["tc", "-n", ns, "qdisc", "add", "dev", "lo", "root", "netem", "delay", "1ms"]
@@ -112,7 +98,7 @@ def netem_available(
     finally:
         runner(["ip", "netns", "delete", ns])
     if probe.returncode != 0:
-        detail = _first_line(probe.stderr) or f"exit status {probe.returncode}"
+        detail = first_line(probe.stderr) or f"exit status {probe.returncode}"
         if "unknown" in detail.lower():
             return unavailable(f"this kernel has no netem qdisc (tc: {detail})")
         return unavailable(f"tc refused a netem qdisc (tc: {detail})")
@@ -294,7 +280,7 @@ def netns_teardown_commands(layout: NetnsLayout) -> list[list[str]]:
 
 
 def _describe_failure(args: Sequence[str], result: subprocess.CompletedProcess[str]) -> str:
-    detail = _first_line(result.stderr) or _first_line(result.stdout)
+    detail = first_line(result.stderr) or first_line(result.stdout)
     detail = detail or f"exit status {result.returncode}"
     if args[:1] == ["tc"] and "unknown" in detail.lower():
         detail += " (this kernel has no netem qdisc)"

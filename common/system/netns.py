@@ -30,7 +30,7 @@ import subprocess
 import sys
 from collections.abc import Callable, Iterator, Sequence
 
-Runner = Callable[[Sequence[str]], "subprocess.CompletedProcess[str]"]
+from zenoh_teleop.common.system.commands import Runner, first_line, run_command
 
 SUBNET = "10.231.0.0/24"  # private (RFC 1918) and only inside the namespaces of a topology
 PREFIX_LEN = 24
@@ -39,23 +39,11 @@ HOST_DEV = "eth0"
 BRIDGE = "br0"
 _TAG_RE = re.compile(r"^zt(\d+)x[0-9a-f]+-")
 _HOST_RE = re.compile(r"^[a-z][a-z0-9]{0,7}$")
-_COMMAND_TIMEOUT_S = 10.0
 _CLONE_NEWNET = 0x40000000  # linux/sched.h
 
 
 class NetnsError(RuntimeError):
     """Building or changing a topology failed; ``str()`` names the command and ip's message."""
-
-
-def run_command(args: Sequence[str]) -> subprocess.CompletedProcess[str]:
-    """Run ``args`` (no shell) with text output captured; never raises on a non-zero exit."""
-    return subprocess.run(
-        list(args), capture_output=True, text=True, timeout=_COMMAND_TIMEOUT_S, check=False
-    )
-
-
-def _first_line(text: str) -> str:
-    return next((line.strip() for line in text.splitlines() if line.strip()), "")
 
 
 def netns_available(
@@ -86,7 +74,7 @@ def netns_available(
     except (OSError, subprocess.SubprocessError) as exc:
         return unavailable(f"cannot run ip: {exc}")
     if made.returncode != 0:
-        return unavailable(f"cannot create a network namespace ({_first_line(made.stderr)})")
+        return unavailable(f"cannot create a network namespace ({first_line(made.stderr)})")
     runner(["ip", "netns", "delete", probe])
     return True, "network namespaces available"
 
@@ -201,7 +189,7 @@ class NetnsTopology:
         except (OSError, subprocess.SubprocessError) as exc:
             raise NetnsError(f"{' '.join(args)}: {exc}") from None
         if result.returncode != 0:
-            detail = _first_line(result.stderr) or f"exit status {result.returncode}"
+            detail = first_line(result.stderr) or f"exit status {result.returncode}"
             raise NetnsError(f"{' '.join(args)}: {detail}")
 
     def __enter__(self) -> NetnsTopology:
@@ -222,11 +210,17 @@ class NetnsTopology:
         self._run(["ip", "-n", self.netns(host), "link", "set", "dev", HOST_DEV, state])
 
     def close(self) -> None:
-        """Delete every namespace this topology made (idempotent; errors are ignored)."""
+        """Delete every namespace this topology made (idempotent). One that cannot be deleted
+        is named on stderr (and ``remove_stale`` of a later topology tries again)."""
         while self._made:
             ns = self._made.pop()
-            with contextlib.suppress(OSError, subprocess.SubprocessError):
-                self._runner(["ip", "netns", "delete", ns])
+            try:
+                result = self._runner(["ip", "netns", "delete", ns])
+                failed = first_line(result.stderr) if result.returncode != 0 else ""
+            except (OSError, subprocess.SubprocessError) as exc:
+                failed = str(exc)
+            if failed:
+                print(f"teleop: network namespace {ns} not deleted: {failed}", file=sys.stderr)
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
@@ -251,4 +245,6 @@ def entered(netns_name: str) -> Iterator[None]:
         try:
             yield
         finally:
-            libc.setns(home.fileno(), _CLONE_NEWNET)
+            if libc.setns(home.fileno(), _CLONE_NEWNET) != 0:  # the thread would stay inside
+                err = ctypes.get_errno()
+                raise NetnsError(f"setns back from {netns_name}: {os.strerror(err)}")
