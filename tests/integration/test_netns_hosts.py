@@ -271,8 +271,8 @@ HOSTS = {
 }
 NODES = {"netns": ("run",)}  # the processes whose end is the recipe's end
 # Five runs at once on two shared cores made the link late by more than 2 ms (s2m median
-# 883.2 ms at a load average of 6.7); in two waves each stays within it.
-WAVES = (("direct", "router", "netns"), ("tls", "mtls"))
+# 883.2 ms at a load average of 6.7), and so did three at a load of 6-9: at most two at once.
+WAVES = (("direct", "router"), ("tls", "mtls"), ("netns",))
 
 
 def root_links() -> list[str]:
