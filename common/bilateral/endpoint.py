@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from zenoh_teleop.common.bilateral.control import BilateralController, RobotState, damping_warnings
-from zenoh_teleop.common.bilateral.messages import StateDecoder, StateMessage, encode
+from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.safety import CouplingSupervisor, Limits, default_peer_timeout_s
 from zenoh_teleop.common.bilateral.stability import StabilityMonitor, Verdict
@@ -82,6 +82,7 @@ class CouplingEndpoint:
         self.controller = BilateralController(scenario.control, role, mass_kg, inertia, round_trip)
         self.warnings = damping_warnings(scenario.control, mass_kg, round_trip)
         self.decoder = StateDecoder(sid=sid, role=self.peer_role)
+        self.encoder = StateEncoder()
         incoming_delay = link.m2s_delay_s if role == "slave" else link.s2m_delay_s
         self.max_age_s = max_state_age_s(incoming_delay, link.jitter_s)
         self.stability = StabilityMonitor(scenario.stability)
@@ -188,7 +189,7 @@ class CouplingEndpoint:
         )
         self._seq += 1
         self.counters.sent += 1
-        return encode(msg)
+        return self.encoder.encode(msg)
 
     def check_stability(self, t_s: float, own: RobotState) -> None:
         """Feed the monitor: kinetic energy of this robot, its speed, the master-slave gap."""

@@ -31,7 +31,12 @@ body velocities are ``[v; ω]``).
 physical bounds, incarnation, sequence order, timestamps) and never raises: a bad message is
 counted under a :class:`Rejection` reason and dropped. Validation runs on Python floats
 (``math.hypot``) and builds one read-only numpy array per message, because decode sits on the
-500 Hz control path.
+500 Hz control path. :class:`StateEncoder` writes the canonical form of
+:mod:`common.bilateral.wire_layout` (valid msgpack); once the decoder has accepted one message
+of a shape in full, the next ones of that shape are read with its precompiled layout (one
+``struct`` call, the constant bytes compared at once) and only their numbers are checked
+against the same bounds; anything else, or a number out of range, takes the full path, which
+names the rejection.
 
 Incarnations (schema 2): a restarted process counts ``seq`` from 0 again, while its dead
 predecessor's last states may still be in the link. Every process start draws a new
@@ -47,6 +52,7 @@ from __future__ import annotations
 import math
 import re
 import secrets
+import struct
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -59,6 +65,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zenoh_teleop.common.bilateral.seq_window import SeqWindow, SeqWindowSpec
+from zenoh_teleop.common.bilateral.wire_layout import (
+    N_HEAD,
+    N_VECTORS,
+    ExtraShape,
+    WireLayout,
+    extra_shape,
+    is_list,
+)
 from zenoh_teleop.common.config.errors import ConfigError
 
 SCHEMA_VERSION: Final = 2
@@ -80,6 +94,7 @@ _REQUIRED_KEYS: Final = frozenset(
 _ALLOWED_KEYS: Final = _REQUIRED_KEYS | {"x"}
 _EMPTY_EXTRA: Final[Mapping[str, float | tuple[float, ...]]] = MappingProxyType({})
 _DETAIL_CHARS: Final = 60  # keeps a log line short whatever the peer sent
+_MAX_LAYOUTS: Final = 32  # compiled layouts kept per encoder or decoder
 
 Vector = NDArray[np.float64]
 Extra = Mapping[str, float | tuple[float, ...]]
@@ -160,13 +175,8 @@ def _encode_extra(extra: Extra) -> dict[str, float | list[float]]:
     return out
 
 
-def encode(msg: StateMessage) -> bytes:
-    """Serialise ``msg`` to msgpack bytes.
-
-    Checks structure only (sid, role, mode, seq, vector lengths, extra sizes) and raises
-    :class:`MessageEncodeError` naming the field. Values (NaN, bounds) are the receiver's
-    policy: a sender whose estimate diverged keeps running and the peer drops its messages.
-    """
+def _check_header(msg: StateMessage) -> tuple[int, int, float, float]:
+    """``seq, inc, t, ts`` of ``msg`` after its structural checks (see :func:`encode`)."""
     if not isinstance(msg.sid, str) or _SID_RE.fullmatch(msg.sid) is None:
         raise MessageEncodeError(
             f"sid: {_short(msg.sid)} must be 1..{MAX_SID_LEN} chars of [A-Za-z0-9_-]"
@@ -185,25 +195,57 @@ def encode(msg: StateMessage) -> bytes:
         t, ts = float(msg.t), float(msg.ts)
     except (TypeError, ValueError) as exc:
         raise MessageEncodeError(f"t/ts: expected floats, got {_short((msg.t, msg.ts))}") from exc
-    wire: dict[str, object] = {
-        "v": SCHEMA_VERSION,
-        "sid": msg.sid,
-        "role": msg.role,
-        "seq": int(seq),
-        "inc": int(inc),
-        "t": t,
-        "ts": ts,
-        "p": _encode_vector("p", msg.p),
-        "zeta": _encode_vector("zeta", msg.zeta),
-        "vel": _encode_vector("vel", msg.vel),
-        "omega": _encode_vector("omega", msg.omega),
-        "f": _encode_vector("f", msg.f),
-        "tau": _encode_vector("tau", msg.tau),
-        "mode": msg.mode,
-    }
-    if msg.extra:
-        wire["x"] = _encode_extra(msg.extra)
-    return bytes(msgpack.packb(wire, use_bin_type=True))
+    return int(seq), int(inc), t, ts
+
+
+class StateEncoder:
+    """Writes state messages through precompiled layouts (:mod:`.wire_layout`), one per shape.
+
+    The bytes are the canonical msgpack form of the message: keys in a fixed order, floats as
+    float 64, ``seq``/``inc`` as uint 64. The first message of a shape (mode and extra field
+    names and lengths) checks the extra fields in full and compiles the layout; later ones
+    only check the header and let ``struct`` check the numbers' types.
+    """
+
+    def __init__(self) -> None:
+        self._layouts: dict[tuple[str, str, str, ExtraShape], WireLayout] = {}
+
+    def encode(self, msg: StateMessage) -> bytes:
+        """``msg`` as bytes; raises :class:`MessageEncodeError` naming a malformed field."""
+        seq, inc, t, ts = _check_header(msg)
+        numbers: list[float | int] = [seq, inc, t, ts]
+        for name in ("p", "zeta", "vel", "omega", "f", "tau"):
+            numbers += _encode_vector(name, getattr(msg, name))
+        extra = msg.extra
+        shape = extra_shape(extra.items())
+        key = (msg.sid, msg.role, msg.mode, shape)
+        layout = self._layouts.get(key)
+        if layout is None:
+            _encode_extra(extra)  # full checks, with a message naming the bad field
+            if len(self._layouts) >= _MAX_LAYOUTS:
+                self._layouts.clear()
+            layout = self._layouts[key] = WireLayout.compile(msg.sid, msg.role, msg.mode, shape)
+        for value in extra.values():
+            if is_list(value):
+                numbers += value  # type: ignore[arg-type]
+            else:
+                numbers.append(value)  # type: ignore[arg-type]
+        try:
+            return layout.pack(numbers)
+        except (struct.error, OverflowError) as exc:
+            _encode_extra(extra)  # raises, naming the field
+            raise MessageEncodeError(f"extra: {_short(dict(extra))}: {exc}") from exc
+
+
+def encode(msg: StateMessage) -> bytes:
+    """Serialise ``msg`` to msgpack bytes (canonical form, see :class:`StateEncoder`).
+
+    Checks structure only (sid, role, mode, seq, vector lengths, extra sizes) and raises
+    :class:`MessageEncodeError` naming the field. Values (NaN, bounds) are the receiver's
+    policy: a sender whose estimate diverged keeps running and the peer drops its messages.
+    A node encodes through one :class:`StateEncoder`, which keeps its compiled layouts.
+    """
+    return StateEncoder().encode(msg)
 
 
 @dataclass(frozen=True)
@@ -363,6 +405,9 @@ class StateDecoder:
         self._expected_inc: int | None = None
         self._accept_any_inc = True
         self._last_rejection: tuple[Rejection, str] | None = None
+        # layouts of accepted canonical messages (wire_layout): by shape, and by size for lookup
+        self._by_shape: dict[tuple[str, ExtraShape], WireLayout] = {}
+        self._by_size: dict[int, WireLayout] = {}
 
     @property
     def rejections(self) -> dict[str, int]:
@@ -436,6 +481,17 @@ class StateDecoder:
         self._last_rejection = (reason, detail)
 
     def _decode(self, data: object, now_wall_s: float | None) -> StateMessage:
+        if type(data) is bytes:
+            layout = self._by_size.get(len(data))
+            if layout is not None:
+                numbers = layout.unpack(data)
+                if numbers is not None:
+                    msg = self._decode_fixed(layout, numbers, now_wall_s)
+                    if msg is not None:
+                        return msg
+        return self._decode_full(data, now_wall_s)
+
+    def _decode_full(self, data: object, now_wall_s: float | None) -> StateMessage:
         max_bytes = self._bounds.max_bytes
         if isinstance(data, bytes | bytearray):
             size = len(data)
@@ -526,6 +582,19 @@ class StateDecoder:
             raise self._vector_rejection(key, vec, bound)
         extra = self._extra(obj["x"]) if "x" in obj else _EMPTY_EXTRA
 
+        self._admit(seq, inc, t, now_wall_s)
+        # One allocation for all six vectors; read-only so a frozen message stays immutable.
+        arr = np.array(rows, dtype=np.float64)
+        arr.flags.writeable = False
+        p, zeta, vel, omega, f, tau = arr
+        msg = StateMessage(sid, role, seq, t, ts, p, zeta, vel, omega, f, tau, mode, extra, inc)
+        if type(data) is bytes:
+            self._learn(msg, data)
+        return msg
+
+    def _admit(self, seq: int, inc: int, t: float, now_wall_s: float | None) -> None:
+        """The checks against the receiver's state (clock, incarnation, seq window); on
+        success the message is taken into the seq window."""
         now = time.time() if now_wall_s is None else now_wall_s
         if t > now + self._max_future_s:
             raise _Rejected(
@@ -540,11 +609,60 @@ class StateDecoder:
             raise _Rejected(reason, self._window.detail(seq, t))
         self._window.accept(seq, t, now)
 
-        # One allocation for all six vectors; read-only so a frozen message stays immutable.
-        arr = np.array(rows, dtype=np.float64)
+    def _learn(self, msg: StateMessage, data: bytes) -> None:
+        """Keep the layout of an accepted message if ``data`` is its canonical form, so that
+        the next messages of that shape take :meth:`_decode_fixed`."""
+        shape = extra_shape(msg.extra.items())
+        key = (msg.mode, shape)
+        layout = self._by_shape.get(key)
+        if layout is None:
+            if len(self._by_shape) >= _MAX_LAYOUTS:
+                self._by_shape.clear()
+                self._by_size.clear()
+            layout = self._by_shape[key] = WireLayout.compile(msg.sid, msg.role, msg.mode, shape)
+        numbers: list[float | int] = [msg.seq, msg.inc, msg.t, msg.ts]
+        for vec in (msg.p, msg.zeta, msg.vel, msg.omega, msg.f, msg.tau):
+            numbers += vec.tolist()
+        for value in msg.extra.values():
+            numbers += value if isinstance(value, tuple) else (value,)
+        if layout.pack(numbers) == data:
+            self._by_size[layout.size] = layout
+
+    def _decode_fixed(
+        self, layout: WireLayout, numbers: tuple[float | int, ...], now_wall_s: float | None
+    ) -> StateMessage | None:
+        """A message of a learned layout: the same checks as :meth:`_decode_full`, on the
+        numbers only (the layout fixes everything else). Returns None where the full decoder
+        must decide (a number out of its range: it names the reason)."""
+        seq, inc, t, ts = numbers[:N_HEAD]
+        b = self._bounds
+        if not (
+            seq <= MAX_SEQ
+            and 1 <= inc <= MAX_SEQ
+            and 0.0 <= t < math.inf
+            and 0.0 <= ts < math.inf
+            and math.hypot(*numbers[4:7]) <= b.position_m  # False for NaN and inf too
+            and math.hypot(*numbers[7:10]) <= b.rotation_rad
+            and math.hypot(*numbers[10:13]) <= b.speed_mps
+            and math.hypot(*numbers[13:16]) <= b.angular_speed_radps
+            and math.hypot(*numbers[16:19]) <= b.force_n
+            and math.hypot(*numbers[19:22]) <= b.torque_nm
+        ):
+            return None
+        extra: Extra = _EMPTY_EXTRA
+        if layout.extra:
+            # |each| <= limit follows from the norm; a larger norm goes to the full check
+            if not math.hypot(*numbers[N_HEAD + N_VECTORS :]) <= b.extra_abs:
+                return None
+            extra = MappingProxyType(layout.extra_values(numbers))  # type: ignore[arg-type]
+        self._admit(int(seq), int(inc), float(t), now_wall_s)
+        arr = np.array(numbers[N_HEAD : N_HEAD + N_VECTORS], dtype=np.float64).reshape(6, 3)
         arr.flags.writeable = False
         p, zeta, vel, omega, f, tau = arr
-        return StateMessage(sid, role, seq, t, ts, p, zeta, vel, omega, f, tau, mode, extra, inc)
+        return StateMessage(
+            layout.sid, layout.role, int(seq), float(t), float(ts),
+            p, zeta, vel, omega, f, tau, layout.mode, extra, int(inc),
+        )  # fmt: skip
 
     @staticmethod
     def _time(obj: dict[str, object], key: str) -> float:
