@@ -5,7 +5,8 @@ same process right before it, and the ratio between the two is the number to com
 across runs.
 
 ``--sim``: simulated-time speed of ``paper-contact`` (two nodes, 1 kHz physics, 500 Hz
-control, 30 Hz features) against the bare physics of the same two worlds.
+control, 30 Hz features) against the bare physics of the same two worlds, and where a node
+tick's time goes (:mod:`.bench_tick`, from a second, instrumented run).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from zenoh_teleop.common.app.bench_tick import tick_stages
 from zenoh_teleop.common.app.launcher import teleop_command
 from zenoh_teleop.common.app.roles import build_role
 from zenoh_teleop.common.config import load_scenario
@@ -63,6 +65,7 @@ def bench_sim(seconds: float) -> dict[str, Any]:
         tick_times: list[float] = []
         result = run_lockstep(scenario, Path(tmp), build_role, tick_times=tick_times)
     speed = result.speed_x_realtime
+    stages = tick_stages(load_scenario("paper-contact", duration_s=min(seconds, 10.0)))
     return {
         "scenario": scenario.name,
         "sim_seconds": result.sim_time_s,
@@ -70,6 +73,7 @@ def bench_sim(seconds: float) -> dict[str, Any]:
         "physics_only_speed_x_realtime": baseline["speed_x_realtime"],
         "ratio_to_physics_only": speed / baseline["speed_x_realtime"],
         "tick_pair": _percentiles_us(tick_times),
+        "tick_stages": stages,
         "control_hz": scenario.run.control_hz,
         "physics_hz": scenario.run.physics_hz,
         "camera_hz": scenario.camera.rate_hz,
@@ -92,6 +96,8 @@ def _state_message(seq: int, t: float) -> Any:
         omega=v * 0.01,
         f=v,
         tau=v * 0.1,
+        # what a node with the paper law on both channels sends besides its state
+        extra={f"{ch}.{e}": (0.5, 0.25, 1.0) for ch in ("pos", "att") for e in ("e_in", "e_out")},
     )
 
 
@@ -118,7 +124,7 @@ def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
     (REAL_TIME, DROP, express) and only receives them. Latencies use the monotonic clock.
     Both streams share the session pair, in alternating blocks, so they see the same load.
     """
-    from zenoh_teleop.common.bilateral.messages import StateDecoder, encode
+    from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder
     from zenoh_teleop.common.transport.net import (
         NetConfig,
         declare_state_publisher,
@@ -126,6 +132,8 @@ def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
         open_session,
         wait_matched,
     )
+
+    encode = StateEncoder().encode  # as a node does: one encoder, its layouts compiled once
 
     port = free_tcp_port()
     a = open_session(NetConfig(listen=(f"tcp/127.0.0.1:{port}",)))
@@ -399,6 +407,7 @@ def bench_arm(seconds: float = 15.0) -> dict[str, Any]:
     bare = run["baseline_bare_loop"]["overrun_frac"]
     return {
         "tick": bench_arm_tick(),
+        "tick_stages": tick_stages(load_scenario("arm-contact", duration_s=5.0)),
         "teleop_run_arm_contact": run,
         "slave_rate_hz": slave.get("rate_hz"),
         "slave_overrun_frac": slave.get("overrun_frac"),

@@ -145,15 +145,16 @@ class BilateralController:
     ) -> None:
         """Hand the controller a newer peer state and its extra fields (``pos.*``, ``att.*``)."""
         self._peer = peer
+        # one pass over the fields: "pos.e_in" -> fields["pos"]["e_in"]
+        fields: dict[str, dict[str, tuple[float, ...]]] = {channel: {} for channel in self.laws}
+        for k, v in extra.items():
+            channel, _, name = k.partition(".")
+            bucket = fields.get(channel)
+            if bucket is not None and name:
+                bucket[name] = v if isinstance(v, tuple) else (float(v),)
         for channel, law in self.laws.items():
-            prefix = channel + "."
-            fields = {
-                k[len(prefix) :]: (v if isinstance(v, tuple) else (float(v),))
-                for k, v in extra.items()
-                if k.startswith(prefix)
-            }
             q, qdot = _channel(peer, channel)
-            law.receive(fields, ChannelSample(q, qdot), sent_at_s)
+            law.receive(fields[channel], ChannelSample(q, qdot), sent_at_s)
 
     def wrench(self, own: RobotState, dt_s: float) -> Wrench:
         """Control wrench on this side's robot for the coming period (body frame)."""

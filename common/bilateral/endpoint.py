@@ -155,6 +155,19 @@ class CouplingEndpoint:
         if self.supervisor.mode == "hold" and previous != "hold":
             self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
         coupling = self.controller.wrench(own, dt_s)
+        if alpha == 1.0:
+            # engaged: the hold's share is (1 - α) = 0 (+ 0.0 keeps the blend's signed zeros)
+            force, torque = coupling.force + 0.0, coupling.torque + 0.0
+        else:
+            hold_f, hold_tau = self._hold(own)
+            force = alpha * coupling.force + (1.0 - alpha) * hold_f
+            torque = alpha * coupling.torque + (1.0 - alpha) * hold_tau
+        force, torque, self.limited = self.limits.apply(force, torque, own.v, own.omega)
+        self.last_control = Wrench(force, torque)
+        return self.last_control
+
+    def _hold(self, own: RobotState) -> tuple[np.ndarray, np.ndarray]:
+        """The hold controller's force and torque: damping, and the hold spring where it acts."""
         hold_f, hold_tau = -self._hold_damping * own.v, -self._hold_damping * own.omega
         # the start-up ramp leaves the hold spring out: momentum-neutral (see
         # common.bilateral.safety)
@@ -163,11 +176,7 @@ class CouplingEndpoint:
             p_hold, zeta_hold = self._hold_pose
             hold_f = hold_f + self._hold_stiffness * (own.p_co - p_hold)
             hold_tau = hold_tau + self._hold_stiffness * (own.zeta_co - zeta_hold)
-        force = alpha * coupling.force + (1.0 - alpha) * hold_f
-        torque = alpha * coupling.torque + (1.0 - alpha) * hold_tau
-        force, torque, self.limited = self.limits.apply(force, torque, own.v, own.omega)
-        self.last_control = Wrench(force, torque)
-        return self.last_control
+        return hold_f, hold_tau
 
     def message(self, t_s: float, own: RobotState, external: Wrench) -> bytes:
         """This side's encoded state for the period (``external``: what acts on the robot)."""

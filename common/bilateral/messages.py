@@ -202,39 +202,56 @@ class StateEncoder:
     """Writes state messages through precompiled layouts (:mod:`.wire_layout`), one per shape.
 
     The bytes are the canonical msgpack form of the message: keys in a fixed order, floats as
-    float 64, ``seq``/``inc`` as uint 64. The first message of a shape (mode and extra field
-    names and lengths) checks the extra fields in full and compiles the layout; later ones
-    only check the header and let ``struct`` check the numbers' types.
+    float 64, ``seq``/``inc`` as uint 64. The first message of a shape (session, role, mode,
+    extra field names and lengths) is checked in full and compiles the layout; later ones
+    check ``seq``, ``inc`` and the extra lengths, and ``struct`` checks the numbers' types.
     """
 
     def __init__(self) -> None:
-        self._layouts: dict[tuple[str, str, str, ExtraShape], WireLayout] = {}
+        self._layouts: dict[tuple[str, str, str, tuple[str, ...]], WireLayout] = {}
 
     def encode(self, msg: StateMessage) -> bytes:
         """``msg`` as bytes; raises :class:`MessageEncodeError` naming a malformed field."""
+        extra = msg.extra
+        layout = self._layouts.get((msg.sid, msg.role, msg.mode, tuple(extra)))
+        seq, inc = msg.seq, msg.inc
+        if (
+            layout is None
+            or type(seq) is not int
+            or type(inc) is not int
+            or not (0 <= seq <= MAX_SEQ and 1 <= inc <= MAX_SEQ)
+        ):
+            return self._encode_checked(msg)
+        numbers: list[float | int] = [seq, inc, msg.t, msg.ts]
+        for name in ("p", "zeta", "vel", "omega", "f", "tau"):
+            numbers += _encode_vector(name, getattr(msg, name))
+        for (_, n), value in zip(layout.extra, extra.values(), strict=True):
+            if n < 0:
+                numbers.append(value)  # type: ignore[arg-type]
+            elif is_list(value) and len(value) == n:  # type: ignore[arg-type]
+                numbers += value  # type: ignore[arg-type]
+            else:
+                return self._encode_checked(msg)  # another shape under the same names
+        try:
+            return layout.pack(numbers)
+        except (struct.error, OverflowError, TypeError):
+            return self._encode_checked(msg)  # names the field
+
+    def _encode_checked(self, msg: StateMessage) -> bytes:
+        """Every structural check, then the layout of the message's shape (compiled once)."""
         seq, inc, t, ts = _check_header(msg)
         numbers: list[float | int] = [seq, inc, t, ts]
         for name in ("p", "zeta", "vel", "omega", "f", "tau"):
             numbers += _encode_vector(name, getattr(msg, name))
-        extra = msg.extra
-        shape = extra_shape(extra.items())
-        key = (msg.sid, msg.role, msg.mode, shape)
-        layout = self._layouts.get(key)
-        if layout is None:
-            _encode_extra(extra)  # full checks, with a message naming the bad field
-            if len(self._layouts) >= _MAX_LAYOUTS:
-                self._layouts.clear()
-            layout = self._layouts[key] = WireLayout.compile(msg.sid, msg.role, msg.mode, shape)
-        for value in extra.values():
-            if is_list(value):
-                numbers += value  # type: ignore[arg-type]
-            else:
-                numbers.append(value)  # type: ignore[arg-type]
-        try:
-            return layout.pack(numbers)
-        except (struct.error, OverflowError) as exc:
-            _encode_extra(extra)  # raises, naming the field
-            raise MessageEncodeError(f"extra: {_short(dict(extra))}: {exc}") from exc
+        checked = _encode_extra(msg.extra)  # names a bad field
+        for value in checked.values():
+            numbers += value if isinstance(value, list) else (value,)
+        shape = extra_shape(checked.items())
+        layout = WireLayout.compile(msg.sid, msg.role, msg.mode, shape)
+        if len(self._layouts) >= _MAX_LAYOUTS:
+            self._layouts.clear()
+        self._layouts[(msg.sid, msg.role, msg.mode, tuple(checked))] = layout
+        return layout.pack(numbers)
 
 
 def encode(msg: StateMessage) -> bytes:

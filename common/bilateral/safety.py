@@ -124,22 +124,22 @@ class Limits:
         self, force: Array, torque: Array, v: Array, omega: Array
     ) -> tuple[Array, Array, bool]:
         """Saturated wrench (norms), with braking beyond the speed limits; True if limited."""
-        limited = False
-        force = np.array(force, dtype=float)
-        torque = np.array(torque, dtype=float)
-        force, hit = _brake(force, v, self.max_speed_mps, self.brake_gain)
-        limited |= hit
-        torque, hit = _brake(torque, omega, self.max_angular_speed_radps, self.brake_gain)
-        limited |= hit
-        force, hit = _saturate(force, self.max_force_n)
-        limited |= hit
-        torque, hit = _saturate(torque, self.max_torque_nm)
-        limited |= hit
-        return force, torque, limited
+        force = np.asarray(force, dtype=float)
+        torque = np.asarray(torque, dtype=float)
+        force, braked_f = _brake(force, v, self.max_speed_mps, self.brake_gain)
+        torque, braked_t = _brake(torque, omega, self.max_angular_speed_radps, self.brake_gain)
+        force, saturated_f = _saturate(force, self.max_force_n)
+        torque, saturated_t = _saturate(torque, self.max_torque_nm)
+        return force, torque, braked_f or braked_t or saturated_f or saturated_t
+
+
+def _norm(x: Array) -> float:
+    """Euclidean norm of a 3-vector, as ``np.linalg.norm`` computes it (``sqrt(x·x)``)."""
+    return math.sqrt(float(x.dot(x)))
 
 
 def _saturate(x: Array, limit: float) -> tuple[Array, bool]:
-    n = float(np.linalg.norm(x))
+    n = _norm(x)
     if n <= limit:
         return x, False
     return x * (limit / n), True
@@ -147,10 +147,11 @@ def _saturate(x: Array, limit: float) -> tuple[Array, bool]:
 
 def _brake(wrench: Array, velocity: Array, max_speed: float, gain: float) -> tuple[Array, bool]:
     """Beyond ``max_speed``, drop any push along the motion and add a braking term."""
-    speed = float(np.linalg.norm(velocity))
+    velocity = np.asarray(velocity, dtype=float)
+    speed = _norm(velocity)
     if speed <= max_speed:
         return wrench, False
-    direction = np.asarray(velocity, dtype=float) / speed
+    direction = velocity / speed
     along = float(wrench @ direction)
     if along > 0.0:
         wrench = wrench - along * direction

@@ -20,6 +20,8 @@ and control rates, so the paper's gain keeps its meaning and the update is stabl
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +66,7 @@ class VisualMotionObserver:
         self.frames_without_features = 0
         self.last_frame_ok = False
         self._correction_velocity = np.zeros(6)  # K_e e at the latest step (1/s units)
+        self._decay_dt_s, self._decay = math.nan, np.ones(6)  # exp(-K_e dt) of the last dt
 
     def correct(self, frame: FeatureFrame) -> bool:
         """Measure ``e_e`` from a frame (eq. 4). Returns False if it had too few points.
@@ -93,7 +96,9 @@ class VisualMotionObserver:
 
     def predict(self, V_wc: Array, dt_s: float) -> None:
         """Advance the estimate by ``dt_s`` with the camera body velocity ``V_wc = [v; ω]``."""
-        decay = np.exp(-self.gain * dt_s)
+        if dt_s != self._decay_dt_s:  # the control period is fixed: one exp per run
+            self._decay_dt_s, self._decay = dt_s, np.exp(-self.gain * dt_s)
+        decay = self._decay
         correction = (1.0 - decay) * self.error  # ∫ K_e e dt over the step
         self._correction_velocity = self.gain * self.error
         self.error = decay * self.error

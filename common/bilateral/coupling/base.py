@@ -137,6 +137,10 @@ def read_vec3(fields_: Fields, name: str) -> Array | None:
     value = fields_.get(name)
     if not isinstance(value, tuple | list) or len(value) != 3:
         return None
+    x, y, z = value
+    if type(x) is float and type(y) is float and type(z) is float:  # what a decoder hands over
+        finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+        return np.array(value) if finite else None
     a = np.array(value, dtype=float)
     return a if bool(np.all(np.isfinite(a))) else None
 

@@ -40,18 +40,30 @@ class PortEnergy:
         self.e_in = np.zeros(3)
         self.e_out = np.zeros(3)
         self.elapsed_s = 0.0
-        self._force = np.zeros(3)
+        self._force = (0.0, 0.0, 0.0)
 
     def step(self, qdot: Array, dt_s: float) -> None:
-        """Add the work of the force held over the last ``dt_s`` (s), ending at ``qdot`` (m/s)."""
-        power_in = -self._force * qdot
-        self.e_in += np.maximum(power_in, 0.0) * dt_s
-        self.e_out += np.maximum(-power_in, 0.0) * dt_s
+        """Add the work of the force held over the last ``dt_s`` (s), ending at ``qdot`` (m/s).
+
+        Per axis, ``P = -F_{k-1} · qdot_k``: ``e_in += max(P, 0) dt``, ``e_out += max(-P, 0) dt``
+        (on Python floats: three axes are cheaper so than as a dozen numpy calls).
+        """
+        e_in, e_out = self.e_in, self.e_out
+        (i0, i1, i2), (o0, o1, o2) = e_in.tolist(), e_out.tolist()
+        (f0, f1, f2), (v0, v1, v2) = self._force, np.asarray(qdot).tolist()
+        p0, p1, p2 = -f0 * v0, -f1 * v1, -f2 * v2
+        e_in[0], e_in[1], e_in[2] = (
+            i0 + max(p0, 0.0) * dt_s, i1 + max(p1, 0.0) * dt_s, i2 + max(p2, 0.0) * dt_s
+        )
+        e_out[0], e_out[1], e_out[2] = (
+            o0 + max(-p0, 0.0) * dt_s, o1 + max(-p1, 0.0) * dt_s, o2 + max(-p2, 0.0) * dt_s
+        )
         self.elapsed_s += dt_s
 
     def apply(self, force: Array) -> None:
         """The force ``F_own`` (N) applied to the robot from now until the next :meth:`step`."""
-        self._force = np.array(force, dtype=float)
+        fx, fy, fz = np.asarray(force, dtype=float).tolist()
+        self._force = (fx, fy, fz)
 
     @property
     def net(self) -> Array:
