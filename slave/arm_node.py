@@ -195,6 +195,7 @@ class ArmSlaveNode(EndpointNode):
             wall_clock,
             self._own,
         )
+        self.endpoint.torque_used = False  # the tool's orientation is not teleoperated
         self.last_command: ArmCommand | None = None
         self._external = Wrench(np.zeros(3), np.zeros(3))
 

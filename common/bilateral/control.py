@@ -156,12 +156,17 @@ class BilateralController:
             q, qdot = _channel(peer, channel)
             law.receive(fields[channel], ChannelSample(q, qdot), sent_at_s)
 
-    def wrench(self, own: RobotState, dt_s: float) -> Wrench:
-        """Control wrench on this side's robot for the coming period (body frame)."""
+    def wrench(self, own: RobotState, dt_s: float, torque_used: bool = True) -> Wrench:
+        """Control wrench on this side's robot for the coming period (body frame).
+
+        ``torque_used=False`` (a robot whose attitude is not teleoperated, the arm): the
+        coordination law's torque, which sends nothing to the peer, is not computed (zero);
+        a bilateral attitude law still runs, since its messages drive the peer's.
+        """
         q, qdot = _channel(own, "pos")
         force = self.laws["pos"].update(ChannelSample(q, qdot), dt_s)
         if self.coordination is not None:
-            torque = self.coordination.torque(own, self._peer)
+            torque = self.coordination.torque(own, self._peer) if torque_used else np.zeros(3)
         else:
             q, qdot = _channel(own, "att")
             torque = self.laws["att"].update(ChannelSample(q, qdot), dt_s)

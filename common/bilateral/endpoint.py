@@ -108,6 +108,9 @@ class CouplingEndpoint:
         # one per process (see zenoh_teleop.common.bilateral.messages), simulated time keeps 1
         self.incarnation = 1
         self.limited = False
+        # False for a node that applies no control torque (the arm): the attitude coupling
+        # that feeds nothing to the peer is then not computed
+        self.torque_used = True
         self.last_control = Wrench(np.zeros(3), np.zeros(3))
         self._seq = 0
         self._hold_pose = (initial.p_co.copy(), initial.zeta_co.copy())
@@ -154,7 +157,7 @@ class CouplingEndpoint:
         )
         if self.supervisor.mode == "hold" and previous != "hold":
             self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
-        coupling = self.controller.wrench(own, dt_s)
+        coupling = self.controller.wrench(own, dt_s, self.torque_used)
         if alpha == 1.0:
             # engaged: the hold's share is (1 - α) = 0 (+ 0.0 keeps the blend's signed zeros)
             force, torque = coupling.force + 0.0, coupling.torque + 0.0

@@ -109,14 +109,19 @@ def so3_exp(w: Array) -> Array:
 
 def so3_log(R: Array) -> Array:
     """Rotation vector ``ξθ`` of a rotation matrix, θ in [0, π], accurate near 0 and π."""
-    cos_theta = min(1.0, max(-1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
-    s = sk_vee(R)  # = sin(θ) ξ
-    sin_theta = math.sqrt(float(s[0] * s[0] + s[1] * s[1] + s[2] * s[2]))
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R)[:3, :3].tolist()
+    cos_theta = min(1.0, max(-1.0, 0.5 * (r00 + r11 + r22 - 1.0)))
+    # s = sk(R)^∨ = sin(θ) ξ, on floats (one array at the end)
+    s0, s1, s2 = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)
+    sin_theta = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
     theta = math.atan2(sin_theta, cos_theta)
     if theta < _SMALL_ANGLE:
-        return s * (1.0 + theta * theta / 6.0)
+        k = 1.0 + theta * theta / 6.0
+        return np.array([s0 * k, s1 * k, s2 * k])
     if math.pi - theta > 1e-3:
-        return s * (theta / sin_theta)
+        k = theta / sin_theta
+        return np.array([s0 * k, s1 * k, s2 * k])
+    s = np.array([s0, s1, s2])
     # Near π the skew part vanishes; read the axis from the symmetric part
     # R + Rᵀ = 2 cosθ I + 2 (1 - cosθ) ξ ξᵀ, taking the best-conditioned column.
     B = 0.5 * (R + R.T) - cos_theta * np.eye(3)

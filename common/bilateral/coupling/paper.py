@@ -25,10 +25,12 @@ class PaperLaw(CouplingLaw):
         self.K_p = np.array(gains.K_p)
         self.K_v = np.array(gains.K_v)
         self.d = np.array(gains.damping)
+        self._minus_d, self._minus_K_v = -self.d, -self.K_v  # the same products, fewer calls
 
     def _force(self, own: ChannelSample, dt_s: float) -> Array:
-        local: Array = -self.d * own.qdot
+        # F = -K_v (qdot - qdot_peer) - K_p (q - q_peer) - d qdot  (eqs. 16-17, 51-52)
+        local: Array = self._minus_d * own.qdot
         peer = self.peer
         if peer is None:
             return local
-        return -self.K_v * (own.qdot - peer.qdot) - self.K_p * (own.q - peer.q) + local
+        return self._minus_K_v * (own.qdot - peer.qdot) - self.K_p * (own.q - peer.q) + local
