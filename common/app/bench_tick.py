@@ -32,20 +32,33 @@ from zenoh_teleop.common.node.base import EndpointNode, TelemetrySink
 from zenoh_teleop.common.runtime.lockstep import run_lockstep
 
 _QUADROTOR_PARTS = {
-    "observer": [("features", "capture"), ("observer", "correct"), ("observer", "estimate")]
-    + [("observer", "predict")],
-    "physics": [("world", m) for m in ("step", "apply_body_wrench", "relative_pose")]
-    + [("world", "body_velocity")],
+    "observer": [
+        ("features", "capture"),
+        ("observer", "correct"),
+        ("observer", "estimate"),
+        ("observer", "predict"),
+    ],
+    "physics": [
+        ("world", m) for m in ("step", "apply_body_wrench", "relative_pose", "body_velocity")
+    ],
 }
+_ARM_READS = (
+    "tool_pose",
+    "ft_raw",
+    "sensor_pose",
+    "tool_jacobian",
+    "joint_velocities",
+    "mass_matrix",
+    "jdot_qdot",
+    "bias_torques",
+    "landmark_features",
+    "link_capsules",
+)
 _ARM_PARTS = {
     "ekf": [("controller.estimate", m) for m in ("update", "prepare", "smooth")],
     "avoidance": [("controller.avoidance", "step")],
     "interaction_control": [("controller.impedance", "step"), ("controller.motion", "torque")],
-    "sensing": [
-        ("world", m)
-        for m in ("tool_pose", "ft_raw", "sensor_pose", "tool_jacobian", "joint_velocities")
-        + ("mass_matrix", "jdot_qdot", "bias_torques", "landmark_features", "link_capsules")
-    ],
+    "sensing": [("world", m) for m in _ARM_READS],
     "physics": [("world", "step"), ("world", "set_joint_torques")],
     "arm_controller": [("controller", "step")],
 }
@@ -112,7 +125,10 @@ class TickStages:
         """Median and p99 (µs) of each stage per tick, with the derived stages."""
         rows = [_derived(t) for t in self.ticks]
         names = sorted({k for r in rows for k in r})
-        return {k: median_p99_dict([r.get(k, 0.0) for r in rows], scale=1e6, suffix="_us") for k in names}
+        return {
+            k: median_p99_dict([r.get(k, 0.0) for r in rows], scale=1e6, suffix="_us")
+            for k in names
+        }
 
 
 def _derived(t: dict[str, float]) -> dict[str, float]:
@@ -125,8 +141,10 @@ def _derived(t: dict[str, float]) -> dict[str, float]:
         inner = ("ekf", "avoidance", "interaction_control", "sensing")
         out["arm_controller"] = arm - sum(t.get(k, 0.0) for k in inner)
     total = t.get("tick", 0.0) + t.get("deliver", 0.0)
-    leaves = ("observer", "physics", "encode", "decode", "telemetry", "ekf", "avoidance")
-    leaves += ("interaction_control", "sensing")
+    leaves = (
+        *("observer", "physics", "encode", "decode", "telemetry"),
+        *("ekf", "avoidance", "interaction_control", "sensing"),
+    )
     parts = sum(out.get(k, 0.0) for k in leaves) + out["coupling"] + out["supervisor_limits"]
     parts += out.get("arm_controller", 0.0)
     out["other"] = total - parts

@@ -671,7 +671,7 @@ class StateDecoder:
             # |each| <= limit follows from the norm; a larger norm goes to the full check
             if not math.hypot(*numbers[N_HEAD + N_VECTORS :]) <= b.extra_abs:
                 return None
-            extra = MappingProxyType(layout.extra_values(numbers))  # type: ignore[arg-type]
+            extra = MappingProxyType(layout.extra_values(numbers))
         self._admit(int(seq), int(inc), float(t), now_wall_s)
         arr = np.array(numbers[N_HEAD : N_HEAD + N_VECTORS], dtype=np.float64).reshape(6, 3)
         arr.flags.writeable = False

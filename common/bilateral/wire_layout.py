@@ -119,7 +119,9 @@ class WireLayout:
     def pack(self, numbers: Sequence[float | int]) -> bytes:
         """The message bytes of these numbers (raises ``struct.error`` on a wrong type)."""
         consts = self.consts
-        return self.packer.pack(*chain.from_iterable(zip(consts, numbers, strict=False)), consts[-1])
+        return self.packer.pack(
+            *chain.from_iterable(zip(consts, numbers, strict=False)), consts[-1]
+        )
 
     def unpack(self, data: bytes | bytearray | memoryview) -> tuple[float | int, ...] | None:
         """The numbers of ``data`` if it is a message of this layout, else None."""
@@ -128,7 +130,7 @@ class WireLayout:
         values = self.packer.unpack(data)
         if values[0::2] != self.consts:
             return None
-        return values[1::2]  # type: ignore[no-any-return]
+        return values[1::2]
 
     def extra_values(self, numbers: Sequence[float]) -> dict[str, float | tuple[float, ...]]:
         """The extra fields of a message's numbers (as :meth:`unpack` returns them)."""

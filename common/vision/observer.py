@@ -21,7 +21,6 @@ and control rates, so the paper's gain keeps its meaning and the update is stabl
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
 
 import numpy as np

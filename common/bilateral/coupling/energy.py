@@ -53,10 +53,14 @@ class PortEnergy:
         (f0, f1, f2), (v0, v1, v2) = self._force, np.asarray(qdot).tolist()
         p0, p1, p2 = -f0 * v0, -f1 * v1, -f2 * v2
         e_in[0], e_in[1], e_in[2] = (
-            i0 + max(p0, 0.0) * dt_s, i1 + max(p1, 0.0) * dt_s, i2 + max(p2, 0.0) * dt_s
+            i0 + max(p0, 0.0) * dt_s,
+            i1 + max(p1, 0.0) * dt_s,
+            i2 + max(p2, 0.0) * dt_s,
         )
         e_out[0], e_out[1], e_out[2] = (
-            o0 + max(-p0, 0.0) * dt_s, o1 + max(-p1, 0.0) * dt_s, o2 + max(-p2, 0.0) * dt_s
+            o0 + max(-p0, 0.0) * dt_s,
+            o1 + max(-p1, 0.0) * dt_s,
+            o2 + max(-p2, 0.0) * dt_s,
         )
         self.elapsed_s += dt_s
 
