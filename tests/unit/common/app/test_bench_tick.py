@@ -43,7 +43,7 @@ def test_nested_stages_are_taken_apart_and_the_rest_is_other() -> None:
 def test_a_short_paper_contact_run_has_every_stage() -> None:
     report = tick_stages(load_scenario("paper-contact", duration_s=0.5))
     for role in ("master", "slave"):
-        assert STAGES <= set(report[role])
+        assert set(report[role]) >= STAGES
         stages = report[role]
         assert stages["total"]["median_us"] > stages["physics"]["median_us"] > 0.0
         assert stages["observer"]["median_us"] > 0.0 and stages["encode"]["median_us"] > 0.0
