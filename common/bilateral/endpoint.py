@@ -110,6 +110,9 @@ class CouplingEndpoint:
         self.peer: StateMessage | None = None
         self.peer_received_wall_s = math.nan
         self.peer_alive = True  # the real-time runtime clears it when the peer's token goes
+        # the peer's wall clock minus ours (s), for the age of its states: the real-time
+        # runtime sets its estimate across hosts (common.transport.clock_sync); 0 on one host
+        self.peer_clock_offset_s = 0.0
         # which process start this is, in every message; the real-time runtime sets a random
         # one per process (see zenoh_teleop.common.bilateral.messages), simulated time keeps 1
         self.incarnation = 1
@@ -130,7 +133,7 @@ class CouplingEndpoint:
         msg = self.decoder.decode(payload, recv_wall_s)
         if msg is None:
             return None
-        if recv_wall_s - msg.t > self.max_age_s:
+        if recv_wall_s - msg.t + self.peer_clock_offset_s > self.max_age_s:
             self.counters.stale_backlog += 1
             return None
         self.counters.received += 1
@@ -231,9 +234,12 @@ class CouplingEndpoint:
         return self.encoder.encode(msg)
 
     def incoming_delay_s(self) -> float:
-        """Measured one-way delay of the newest accepted peer state (s; NaN before one)."""
+        """Measured one-way delay of the newest accepted peer state (s; NaN before one),
+        corrected by the peer's clock offset."""
         peer = self.peer
-        return math.nan if peer is None else self.peer_received_wall_s - peer.t
+        if peer is None:
+            return math.nan
+        return self.peer_received_wall_s - peer.t + self.peer_clock_offset_s
 
     def _outgoing_extra(self) -> dict[str, float | tuple[float, ...]]:
         """The coupling law's fields plus ``d_rx``: the delay this side measures on the
