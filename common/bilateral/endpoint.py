@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from zenoh_teleop.common.bilateral.control import BilateralController, RobotState, damping_warnings
-from zenoh_teleop.common.bilateral.messages import StateDecoder, StateMessage, encode
+from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.rebase import ReengageOffset
 from zenoh_teleop.common.bilateral.safety import CouplingSupervisor, Limits, default_peer_timeout_s
@@ -86,6 +86,7 @@ class CouplingEndpoint:
         self.controller = BilateralController(scenario.control, role, mass_kg, inertia, round_trip)
         self.warnings = damping_warnings(scenario.control, mass_kg, round_trip)
         self.decoder = StateDecoder(sid=sid, role=self.peer_role)
+        self.encoder = StateEncoder()
         incoming_delay = link.m2s_delay_s if role == "slave" else link.s2m_delay_s
         self.max_age_s = max_state_age_s(incoming_delay, link.jitter_s)
         self.stability = StabilityMonitor(scenario.stability)
@@ -116,6 +117,9 @@ class CouplingEndpoint:
         # one per process (see zenoh_teleop.common.bilateral.messages), simulated time keeps 1
         self.incarnation = 1
         self.limited = False
+        # False for a node that applies no control torque (the arm): the attitude coupling
+        # that feeds nothing to the peer is then not computed
+        self.torque_used = True
         self.last_control = Wrench(np.zeros(3), np.zeros(3))
         self._seq = 0
         self._hold_pose = (initial.p_co.copy(), initial.zeta_co.copy())
@@ -126,7 +130,8 @@ class CouplingEndpoint:
 
     def deliver(self, payload: object, recv_wall_s: float) -> StateMessage | None:
         """Validate a payload; the accepted message becomes the newest peer state (else None)."""
-        msg = self.decoder.decode(payload, recv_wall_s)
+        # the decoder's future-timestamp and order checks compare the peer's clock with ours
+        msg = self.decoder.decode(payload, recv_wall_s + self.peer_clock_offset_s)
         if msg is None:
             return None
         if recv_wall_s - msg.t + self.peer_clock_offset_s > self.max_age_s:
@@ -162,7 +167,9 @@ class CouplingEndpoint:
         mode = self.supervisor.mode
         if mode == "hold" and previous != "hold":
             self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
-        elif mode == "align" and previous == "hold" and self.peer is not None:
+        elif mode == "align" and previous == "hold" and alpha == 0.0 and self.peer is not None:
+            # only once the coupling had faded out: re-basing while α > 0 would drop the
+            # coupling force α·K·gap in one tick; a shorter hold resumes its ramp from α
             self.rebase = ReengageOffset.at(
                 now,
                 own.p_co,
@@ -172,7 +179,20 @@ class CouplingEndpoint:
                 self.supervisor.ramp_s,
                 *self._rebase_speeds,
             )
-        coupling = self.controller.wrench(self._as_coupled(own, now), dt_s)
+        coupling = self.controller.wrench(self._as_coupled(own, now), dt_s, self.torque_used)
+        if alpha == 1.0:
+            # engaged: the hold's share is (1 - α) = 0 (+ 0.0 keeps the blend's signed zeros)
+            force, torque = coupling.force + 0.0, coupling.torque + 0.0
+        else:
+            hold_f, hold_tau = self._hold(own)
+            force = alpha * coupling.force + (1.0 - alpha) * hold_f
+            torque = alpha * coupling.torque + (1.0 - alpha) * hold_tau
+        force, torque, self.limited = self.limits.apply(force, torque, own.v, own.omega)
+        self.last_control = Wrench(force, torque)
+        return self.last_control
+
+    def _hold(self, own: RobotState) -> tuple[np.ndarray, np.ndarray]:
+        """The hold controller's force and torque: damping, and the hold spring where it acts."""
         hold_f, hold_tau = -self._hold_damping * own.v, -self._hold_damping * own.omega
         # the start-up ramp leaves the hold spring out: momentum-neutral (see
         # common.bilateral.safety)
@@ -181,11 +201,7 @@ class CouplingEndpoint:
             p_hold, zeta_hold = self._hold_pose
             hold_f = hold_f + self._hold_stiffness * (own.p_co - p_hold)
             hold_tau = hold_tau + self._hold_stiffness * (own.zeta_co - zeta_hold)
-        force = alpha * coupling.force + (1.0 - alpha) * hold_f
-        torque = alpha * coupling.torque + (1.0 - alpha) * hold_tau
-        force, torque, self.limited = self.limits.apply(force, torque, own.v, own.omega)
-        self.last_control = Wrench(force, torque)
-        return self.last_control
+        return hold_f, hold_tau
 
     def _as_coupled(self, own: RobotState, now_s: float) -> RobotState:
         """Own state as the coupling laws see it: re-based after a loss (module rebase)."""
@@ -218,7 +234,7 @@ class CouplingEndpoint:
         )
         self._seq += 1
         self.counters.sent += 1
-        return encode(msg)
+        return self.encoder.encode(msg)
 
     def incoming_delay_s(self) -> float:
         """Measured one-way delay of the newest accepted peer state (s; NaN before one),
