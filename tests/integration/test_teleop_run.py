@@ -32,8 +32,10 @@ NODES = ("master", "slave")
 PLOTS = ("poses.png", "forces.png", "link_delay.png")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
-# paper-experiment's link: 0.54 s master->slave, 0.88 s slave->master (ms)
-M2S_MS, S2M_MS, DELAY_TOL_MS = 540.0, 880.0, 2.0
+# paper-experiment's link: 0.54 s master->slave, 0.88 s slave->master (ms). The measured
+# one-way delay adds both Zenoh hops and the receiver's timestamp to the link's hold: medians
+# 540.3-541.1 ms on a quiet machine, 542.2 ms once on a busy one (relay p99 late by 24 ms).
+M2S_MS, S2M_MS, DELAY_TOL_MS = 540.0, 880.0, 3.0
 # Operator: 8 N sine at 0.1 Hz, the master moves about +-0.5 m along z. Measured rmse_z_m:
 # 0.081, 0.081, 0.082 m in three real-time 20 s runs, 0.082 m in simulated time; it is the
 # slave lagging 0.54 s behind the master. A slave that did not follow would give ~0.35 m
