@@ -172,8 +172,9 @@ class BilateralController:
             torque = self.laws["att"].update(ChannelSample(q, qdot), dt_s)
         return Wrench(force, torque)
 
-    def outgoing(self) -> dict[str, tuple[float, ...]]:
-        """Extra fields for this side's next state message, prefixed per channel."""
+    def outgoing(self) -> dict[str, float | tuple[float, ...]]:
+        """Extra fields for this side's next state message, prefixed per channel (a new dict:
+        the caller may add its own fields)."""
         return {
             f"{channel}.{name}": value
             for channel, law in self.laws.items()

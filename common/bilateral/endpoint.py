@@ -247,7 +247,7 @@ class CouplingEndpoint:
     def _outgoing_extra(self) -> dict[str, float | tuple[float, ...]]:
         """The coupling law's fields plus ``d_rx``: the delay this side measures on the
         peer's states, so the peer (and the operator's feedback) knows both directions."""
-        extra: dict[str, float | tuple[float, ...]] = dict(self.controller.outgoing())
+        extra = self.controller.outgoing()
         d_rx = self.incoming_delay_s()
         if math.isfinite(d_rx):
             extra[DELAY_SEEN_BY_PEER_KEY] = d_rx
