@@ -20,7 +20,7 @@ from zenoh_teleop.common.bilateral.messages import Role
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.operator_wire import OperatorFeedback, encode_feedback
 from zenoh_teleop.common.config import Scenario
-from zenoh_teleop.common.math.geometry import Array
+from zenoh_teleop.common.math.geometry import Array, Floats
 from zenoh_teleop.common.node.base import FeatureSource, RobotWorld, TelemetrySink
 from zenoh_teleop.common.node.teleop_node import TeleopNode
 
@@ -28,7 +28,7 @@ OPERATOR_INPUT = "operator/input"
 OPERATOR_FEEDBACK = "operator/feedback"
 
 
-def _vec3(a: Array) -> tuple[float, float, float]:
+def _vec3(a: Floats) -> tuple[float, float, float]:
     return (float(a[0]), float(a[1]), float(a[2]))
 
 

@@ -183,7 +183,7 @@ class LiveView:
             if not (role == "slave" and (self.arm_slave or self.counters.arm_frames)):
                 self.channels.estimate(role, pose_from_rotvec(msg.p, msg.zeta), now)
             # t_state_s (the node's send time, s) lets a client measure state -> WebSocket
-            wrench = {"f_ext": msg.f.tolist(), "tau_ext": msg.tau.tolist(), "t_state_s": [msg.t]}
+            wrench = {"f_ext": list(msg.f), "tau_ext": list(msg.tau), "t_state_s": [msg.t]}
             self.channels.wrenches(role, wrench, now)
 
         return on_state

@@ -26,28 +26,34 @@ from dataclasses import dataclass
 import numpy as np
 
 from zenoh_teleop.common.bilateral.coupling import (
+    ZERO3,
     ChannelSample,
     CouplingGains,
     CouplingLaw,
+    Vec3,
     check_damping_condition,
     make_law,
     minimum_damping,
 )
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import ControlConfig
-from zenoh_teleop.common.math.geometry import Array, sk_vee, so3_exp
+from zenoh_teleop.common.math.geometry import Array, Floats, sk_vee, so3_exp
 
 CHANNELS = ("pos", "att")  # message field prefixes: "pos.e_in", "att.u", ...
 
 
 @dataclass(frozen=True)
 class RobotState:
-    """One robot as the controllers see it: estimated relative pose and body velocity."""
+    """One robot as the controllers see it: estimated relative pose and body velocity.
 
-    p_co: Array
-    zeta_co: Array
-    v: Array
-    omega: Array
+    ``p_co`` (m), ``ζ_co`` (rad), ``v`` (m/s), ``ω`` (rad/s): three floats each (tuples on
+    the tick's path; any 3-sequence is read).
+    """
+
+    p_co: Floats
+    zeta_co: Floats
+    v: Floats
+    omega: Floats
 
 
 class AttitudeCoordinationLaw:
@@ -63,14 +69,14 @@ class AttitudeCoordinationLaw:
         self.K_omega = np.asarray(K_omega, dtype=float)
         self.damping = np.asarray(damping, dtype=float)
 
-    def torque(self, own: RobotState, peer: RobotState | None) -> Array:
-        local = -(self.K_omega + self.damping) * own.omega
+    def torque(self, own: RobotState, peer: RobotState | None) -> Vec3:
+        local = -(self.K_omega + self.damping) * np.asarray(own.omega, dtype=float)
         if peer is None:
-            return local
+            return _vec3(local)
         R_own = so3_exp(own.zeta_co)
         R_peer = so3_exp(peer.zeta_co)
         coupling = R_peer @ sk_vee(R_peer.T @ R_own) - R_own @ sk_vee(R_own.T @ R_peer)
-        return self.K_r * coupling + local
+        return _vec3(self.K_r * coupling + local)
 
 
 def channel_gains(
@@ -139,6 +145,8 @@ class BilateralController:
                 np.array(cfg.K_r), np.array(cfg.K_omega), damping
             )
         self._peer: RobotState | None = None
+        # "pos.e_in" etc., per channel and bare name, so the outgoing fields build no strings
+        self._field_names: dict[str, dict[str, str]] = {channel: {} for channel in self.laws}
 
     def receive(
         self, peer: RobotState, extra: Mapping[str, tuple[float, ...] | float], sent_at_s: float
@@ -165,8 +173,9 @@ class BilateralController:
         """
         q, qdot = _channel(own, "pos")
         force = self.laws["pos"].update(ChannelSample(q, qdot), dt_s)
+        torque: Vec3
         if self.coordination is not None:
-            torque = self.coordination.torque(own, self._peer) if torque_used else np.zeros(3)
+            torque = self.coordination.torque(own, self._peer) if torque_used else ZERO3
         else:
             q, qdot = _channel(own, "att")
             torque = self.laws["att"].update(ChannelSample(q, qdot), dt_s)
@@ -175,18 +184,30 @@ class BilateralController:
     def outgoing(self) -> dict[str, float | tuple[float, ...]]:
         """Extra fields for this side's next state message, prefixed per channel (a new dict:
         the caller may add its own fields)."""
-        return {
-            f"{channel}.{name}": value
-            for channel, law in self.laws.items()
-            for name, value in law.outgoing().items()
-        }
+        out: dict[str, float | tuple[float, ...]] = {}
+        for channel, law in self.laws.items():
+            names = self._field_names[channel]
+            for name, value in law.outgoing().items():
+                key = names.get(name)
+                if key is None:
+                    key = names[name] = f"{channel}.{name}"
+                out[key] = value
+        return out
 
     def port_energy_j(self) -> dict[str, float]:
         """Net energy (J, summed over axes) that entered the channel at this port, per channel."""
-        return {channel: float(np.sum(law.energy.net)) for channel, law in self.laws.items()}
+        return {channel: law.energy.net_total_j for channel, law in self.laws.items()}
 
 
-def _channel(state: RobotState, channel: str) -> tuple[Array, Array]:
+def _vec3(a: Array) -> Vec3:
+    x, y, z = a.tolist()
+    return (x, y, z)
+
+
+def _channel(state: RobotState, channel: str) -> tuple[Vec3, Floats]:
+    """Channel coordinates ``q = -p_co`` (or ``-ζ_co``) and ``q̇ = v`` (or ``ω``)."""
     if channel == "pos":
-        return -state.p_co, state.v
-    return -state.zeta_co, state.omega
+        x, y, z = state.p_co
+        return (-x, -y, -z), state.v
+    x, y, z = state.zeta_co
+    return (-x, -y, -z), state.omega

@@ -25,15 +25,15 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-
 from zenoh_teleop.common.bilateral.control import BilateralController, RobotState, damping_warnings
+from zenoh_teleop.common.bilateral.coupling import ZERO3, Vec3, per_axis
 from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.rebase import ReengageOffset
 from zenoh_teleop.common.bilateral.safety import CouplingSupervisor, Limits, default_peer_timeout_s
 from zenoh_teleop.common.bilateral.stability import StabilityMonitor, Verdict
 from zenoh_teleop.common.config import Scenario
+from zenoh_teleop.common.math.geometry import Floats
 
 
 @dataclass
@@ -104,8 +104,8 @@ class CouplingEndpoint:
             safety.max_speed_mps,
             safety.max_angular_speed_radps,
         )
-        self._hold_damping = np.array(safety.hold_damping)
-        self._hold_stiffness = np.array(safety.hold_stiffness)
+        self._hold_damping = tuple(float(x) for x in safety.hold_damping)
+        self._hold_stiffness = tuple(float(x) for x in safety.hold_stiffness)
         self.counters = EndpointCounters()
         self.peer: StateMessage | None = None
         self.peer_received_wall_s = math.nan
@@ -120,9 +120,9 @@ class CouplingEndpoint:
         # False for a node that applies no control torque (the arm): the attitude coupling
         # that feeds nothing to the peer is then not computed
         self.torque_used = True
-        self.last_control = Wrench(np.zeros(3), np.zeros(3))
+        self.last_control = Wrench(ZERO3, ZERO3)
         self._seq = 0
-        self._hold_pose = (initial.p_co.copy(), initial.zeta_co.copy())
+        self._hold_pose = (_vec3(initial.p_co), _vec3(initial.zeta_co))
 
     @property
     def verdict(self) -> Verdict:
@@ -166,7 +166,7 @@ class CouplingEndpoint:
         alpha = self.supervisor.update(now, self.peer_received_wall_s, self.peer_alive, dt_s)
         mode = self.supervisor.mode
         if mode == "hold" and previous != "hold":
-            self._hold_pose = (own.p_co.copy(), own.zeta_co.copy())
+            self._hold_pose = (_vec3(own.p_co), _vec3(own.zeta_co))
         elif mode == "align" and previous == "hold" and alpha == 0.0 and self.peer is not None:
             # only once the coupling had faded out: re-basing while α > 0 would drop the
             # coupling force α·K·gap in one tick; a shorter hold resumes its ramp from α
@@ -182,25 +182,29 @@ class CouplingEndpoint:
         coupling = self.controller.wrench(self._as_coupled(own, now), dt_s, self.torque_used)
         if alpha == 1.0:
             # engaged: the hold's share is (1 - α) = 0 (+ 0.0 keeps the blend's signed zeros)
-            force, torque = coupling.force + 0.0, coupling.torque + 0.0
+            force, torque = _plus_zero(coupling.force), _plus_zero(coupling.torque)
         else:
             hold_f, hold_tau = self._hold(own)
-            force = alpha * coupling.force + (1.0 - alpha) * hold_f
-            torque = alpha * coupling.torque + (1.0 - alpha) * hold_tau
+            force = _blend(alpha, coupling.force, hold_f)
+            torque = _blend(alpha, coupling.torque, hold_tau)
         force, torque, self.limited = self.limits.apply(force, torque, own.v, own.omega)
         self.last_control = Wrench(force, torque)
         return self.last_control
 
-    def _hold(self, own: RobotState) -> tuple[np.ndarray, np.ndarray]:
-        """The hold controller's force and torque: damping, and the hold spring where it acts."""
-        hold_f, hold_tau = -self._hold_damping * own.v, -self._hold_damping * own.omega
+    def _hold(self, own: RobotState) -> tuple[Vec3, Vec3]:
+        """The hold controller's force and torque: damping ``-D v``, and the hold spring
+        ``K (p - p_hold)`` where it acts (and their attitude counterparts)."""
+        damping = self._hold_damping
+        hold_f = per_axis(_damper, damping, own.v)
+        hold_tau = per_axis(_damper, damping, own.omega)
         # the start-up ramp leaves the hold spring out: momentum-neutral (see
         # common.bilateral.safety)
         held = self.role == "slave" or self.supervisor.losses > 0
         if held and not self.supervisor.start_up_ramp:
             p_hold, zeta_hold = self._hold_pose
-            hold_f = hold_f + self._hold_stiffness * (own.p_co - p_hold)
-            hold_tau = hold_tau + self._hold_stiffness * (own.zeta_co - zeta_hold)
+            stiffness = self._hold_stiffness
+            hold_f = per_axis(_plus_spring, hold_f, stiffness, own.p_co, p_hold)
+            hold_tau = per_axis(_plus_spring, hold_tau, stiffness, own.zeta_co, zeta_hold)
         return hold_f, hold_tau
 
     def _as_coupled(self, own: RobotState, now_s: float) -> RobotState:
@@ -268,8 +272,9 @@ class CouplingEndpoint:
         gap = 0.0
         peer = self.peer
         if peer is not None:
-            d = own.p_co - peer.p
-            gap = math.sqrt(float(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
+            (x, y, z), (px, py, pz) = own.p_co, peer.p
+            dx, dy, dz = x - px, y - py, z - pz
+            gap = math.sqrt(float(dx * dx + dy * dy + dz * dz))
         self.stability.update(t_s, kinetic, math.sqrt(speed2), gap)
 
     def telemetry_columns(self, own: RobotState) -> dict[str, object]:
@@ -277,12 +282,12 @@ class CouplingEndpoint:
         peer = self.peer
         nan3 = [math.nan] * 3
         return {
-            "v": own.v.tolist(),
-            "omega": own.omega.tolist(),
-            "f_ctrl": self.last_control.force.tolist(),
-            "tau_ctrl": self.last_control.torque.tolist(),
-            "peer_p_co": peer.p.tolist() if peer is not None else nan3,
-            "peer_zeta_co": peer.zeta.tolist() if peer is not None else nan3,
+            "v": _floats(own.v),
+            "omega": _floats(own.omega),
+            "f_ctrl": _floats(self.last_control.force),
+            "tau_ctrl": _floats(self.last_control.torque),
+            "peer_p_co": _floats(peer.p) if peer is not None else nan3,
+            "peer_zeta_co": _floats(peer.zeta) if peer is not None else nan3,
             "peer_delay_s": self.incoming_delay_s(),
             "mode": self.supervisor.mode,
             "alpha": self.supervisor.alpha,
@@ -290,3 +295,36 @@ class CouplingEndpoint:
             "limited": int(self.limited),
             "rebase": 0.0 if self.rebase is None else self.rebase.remaining(self._wall()),
         }
+
+
+def _vec3(x: Floats) -> Vec3:
+    a, b, c = x
+    return (float(a), float(b), float(c))
+
+
+def _floats(x: Floats) -> list[float]:
+    """A telemetry column's three floats."""
+    return [float(e) for e in x]
+
+
+def _plus_zero(x: Floats) -> Vec3:
+    a, b, c = x
+    return (a + 0.0, b + 0.0, c + 0.0)
+
+
+def _blend(alpha: float, coupling: Floats, hold: Floats) -> Vec3:
+    """``α · coupling + (1 - α) · hold`` per axis."""
+    beta = 1.0 - alpha
+    return (
+        alpha * coupling[0] + beta * hold[0],
+        alpha * coupling[1] + beta * hold[1],
+        alpha * coupling[2] + beta * hold[2],
+    )
+
+
+def _damper(d: float, rate: float) -> float:
+    return -d * rate
+
+
+def _plus_spring(base: float, k: float, x: float, x_rest: float) -> float:
+    return base + k * (x - x_rest)

@@ -63,7 +63,6 @@ from typing import Final, Literal
 
 import msgpack
 import numpy as np
-from numpy.typing import NDArray
 
 from zenoh_teleop.common.bilateral.seq_window import SeqWindow, SeqWindowSpec
 from zenoh_teleop.common.bilateral.wire_layout import (
@@ -75,6 +74,7 @@ from zenoh_teleop.common.bilateral.wire_layout import (
     is_list,
 )
 from zenoh_teleop.common.config.errors import ConfigError
+from zenoh_teleop.common.math.geometry import Floats
 
 SCHEMA_VERSION: Final = 2
 
@@ -97,7 +97,7 @@ _EMPTY_EXTRA: Final[Mapping[str, float | tuple[float, ...]]] = MappingProxyType(
 _DETAIL_CHARS: Final = 60  # keeps a log line short whatever the peer sent
 _MAX_LAYOUTS: Final = 32  # compiled layouts kept per encoder or decoder
 
-Vector = NDArray[np.float64]
+Vector = Floats  # three floats: a tuple when decoded, also a (3,) array when encoded
 Extra = Mapping[str, float | tuple[float, ...]]
 
 
@@ -114,7 +114,8 @@ class MessageEncodeError(ValueError):
 class StateMessage:
     """One node's state for one control period (units in the module table).
 
-    Decoded messages hold read-only float64 arrays of shape (3,) and a read-only ``extra``.
+    Vectors are three floats each: decoded messages hold tuples (immutable, like the
+    read-only ``extra``); the encoder also takes numpy arrays of shape (3,).
     """
 
     sid: str
@@ -138,9 +139,11 @@ def new_incarnation() -> int:
     return secrets.randbelow(MAX_SEQ) + 1
 
 
-def _encode_vector(name: str, a: Vector) -> list[float]:
+def _encode_vector(name: str, a: Vector) -> Floats:
+    if type(a) is tuple and len(a) == 3:
+        return a  # fast path: the tick's vectors (struct checks that they are numbers)
     if type(a) is np.ndarray and a.shape == (3,) and a.dtype.kind == "f":
-        return a.tolist()  # fast path: the usual case
+        return a.tolist()
     try:
         x, y, z = np.asarray(a, dtype=np.float64).reshape(-1).tolist()
     except (TypeError, ValueError) as exc:
@@ -601,10 +604,7 @@ class StateDecoder:
         extra = self._extra(obj["x"]) if "x" in obj else _EMPTY_EXTRA
 
         self._admit(seq, inc, t, now_wall_s)
-        # One allocation for all six vectors; read-only so a frozen message stays immutable.
-        arr = np.array(rows, dtype=np.float64)
-        arr.flags.writeable = False
-        p, zeta, vel, omega, f, tau = arr
+        p, zeta, vel, omega, f, tau = (tuple(map(float, row)) for row in rows)
         msg = StateMessage(sid, role, seq, t, ts, p, zeta, vel, omega, f, tau, mode, extra, inc)
         if type(data) is bytes:
             self._learn(msg, data)
@@ -640,7 +640,7 @@ class StateDecoder:
             layout = self._by_shape[key] = WireLayout.compile(msg.sid, msg.role, msg.mode, shape)
         numbers: list[float | int] = [msg.seq, msg.inc, msg.t, msg.ts]
         for vec in (msg.p, msg.zeta, msg.vel, msg.omega, msg.f, msg.tau):
-            numbers += vec.tolist()
+            numbers += vec
         for value in msg.extra.values():
             numbers += value if isinstance(value, tuple) else (value,)
         if layout.pack(numbers) == data:
@@ -674,12 +674,11 @@ class StateDecoder:
                 return None
             extra = MappingProxyType(layout.extra_values(numbers))
         self._admit(int(seq), int(inc), float(t), now_wall_s)
-        arr = np.array(numbers[N_HEAD : N_HEAD + N_VECTORS], dtype=np.float64).reshape(6, 3)
-        arr.flags.writeable = False
-        p, zeta, vel, omega, f, tau = arr
         return StateMessage(
             layout.sid, layout.role, int(seq), float(t), float(ts),
-            p, zeta, vel, omega, f, tau, layout.mode, extra, int(inc),
+            numbers[4:7], numbers[7:10], numbers[10:13],
+            numbers[13:16], numbers[16:19], numbers[19:22],
+            layout.mode, extra, int(inc),
         )  # fmt: skip
 
     @staticmethod

@@ -23,15 +23,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from zenoh_teleop.common.config import EnvironmentConfig, OperatorConfig, Scenario
-from zenoh_teleop.common.math.geometry import Array
+from zenoh_teleop.common.math.geometry import Array, Floats
 
 
 @dataclass(frozen=True)
 class Wrench:
-    """Force (N) and torque (N m), body frame."""
+    """Force (N) and torque (N m), body frame: three floats each (tuples on the tick's path;
+    any 3-sequence is read)."""
 
-    force: Array
-    torque: Array
+    force: Floats
+    torque: Floats
 
 
 class OperatorModel:
@@ -41,6 +42,7 @@ class OperatorModel:
         self._cfg = cfg
         self._f = np.array(cfg.f_op, dtype=float)
         self._tau = np.array(cfg.tau_op, dtype=float)
+        self._f_list, self._tau_list = self._f.tolist(), self._tau.tolist()
         if cfg.points:
             table = np.array(cfg.points, dtype=float)
             self._times = table[:, 0]
@@ -65,14 +67,15 @@ class OperatorModel:
         """Operator force and torque on the master at time ``t_s`` (body frame); zero from
         ``stop_s`` on (the operator lets go)."""
         if t_s >= self._cfg.stop_s:
-            return Wrench(np.zeros(3), np.zeros(3))
+            return Wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         if self._cfg.profile == "piecewise":
-            row = np.array(
-                [np.interp(t_s, self._times, self._values[:, k]) for k in range(6)], dtype=float
+            f0, f1, f2, t0, t1, t2 = (
+                float(np.interp(t_s, self._times, self._values[:, k])) for k in range(6)
             )
-            return Wrench(row[:3], row[3:])
+            return Wrench((f0, f1, f2), (t0, t1, t2))
         s = self.scale(t_s)
-        return Wrench(s * self._f, s * self._tau)
+        (f0, f1, f2), (t0, t1, t2) = self._f_list, self._tau_list
+        return Wrench((s * f0, s * f1, s * f2), (s * t0, s * t1, s * t2))
 
 
 class EnvironmentModel:
@@ -85,16 +88,37 @@ class EnvironmentModel:
         self.B_sr = np.array(cfg.B_sr, dtype=float)
         self.rest_p_co = np.asarray(rest_p_co, dtype=float)
         self.rest_zeta_co = np.asarray(rest_zeta_co, dtype=float)
+        self._translation = (self.K_sp.tolist(), self.rest_p_co.tolist(), self.B_sp.tolist())
+        self._rotation = (self.K_sr.tolist(), self.rest_zeta_co.tolist(), self.B_sr.tolist())
 
-    def force_on_robot(self, p_co: Array, zeta_co: Array, v: Array, omega: Array) -> Wrench:
-        """Wrench on the slave from its true relative pose and body velocity."""
-        f = self.K_sp * (p_co - self.rest_p_co) - self.B_sp * v
-        tau = self.K_sr * (zeta_co - self.rest_zeta_co) - self.B_sr * omega
-        return Wrench(f, tau)
+    def force_on_robot(
+        self,
+        p_co: Floats,
+        zeta_co: Floats,
+        v: Floats,
+        omega: Floats,
+    ) -> Wrench:
+        """Wrench on the slave from its true relative pose and body velocity (three floats
+        each): ``f = K_sp (p_co - p_rest) - B_sp v``, ``τ = K_sr (ζ_co - ζ_rest) - B_sr ω``."""
+        return Wrench(
+            _spring_damper(*self._translation, p_co, v),
+            _spring_damper(*self._rotation, zeta_co, omega),
+        )
 
     def deflection(self, p_co: Array, zeta_co: Array) -> tuple[Array, Array]:
         """How far the slave has pressed into the spring: rest minus pose (m, rad)."""
         return self.rest_p_co - p_co, self.rest_zeta_co - zeta_co
+
+
+def _spring_damper(
+    k: list[float], rest: list[float], b: list[float], x: Floats, rate: Floats
+) -> tuple[float, float, float]:
+    """``k (x - rest) - b rate`` per axis."""
+    return (
+        k[0] * (x[0] - rest[0]) - b[0] * rate[0],
+        k[1] * (x[1] - rest[1]) - b[1] * rate[1],
+        k[2] * (x[2] - rest[2]) - b[2] * rate[2],
+    )
 
 
 def rest_pose(scenario: Scenario) -> tuple[Array, Array]:

@@ -24,9 +24,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
+from zenoh_teleop.common.math.geometry import Floats
 
-from zenoh_teleop.common.math.geometry import Array
+Vec3 = tuple[float, float, float]
+
+
+def _gap(own: Floats, peer: Floats) -> Vec3:
+    return (own[0] - peer[0], own[1] - peer[1], own[2] - peer[2])
 
 
 @dataclass(frozen=True)
@@ -34,30 +38,25 @@ class ReengageOffset:
     """The offset of one re-engagement: the gap at ``start_s`` and how long it takes to close."""
 
     start_s: float
-    dp_m: Array  # (3,) own p_co - peer p_co at start_s
-    dzeta_rad: Array  # (3,) own ζ_co - peer ζ_co at start_s
+    dp_m: Vec3  # own p_co - peer p_co at start_s
+    dzeta_rad: Vec3  # own ζ_co - peer ζ_co at start_s
     duration_s: float
 
     @classmethod
     def at(
         cls,
         start_s: float,
-        own_p_m: Array,
-        own_zeta_rad: Array,
-        peer_p_m: Array,
-        peer_zeta_rad: Array,
+        own_p_m: Floats,
+        own_zeta_rad: Floats,
+        peer_p_m: Floats,
+        peer_zeta_rad: Floats,
         ramp_s: float,
         speed_mps: float,
         angular_speed_radps: float,
     ) -> ReengageOffset:
         """The offset that makes the coupling error zero at ``start_s`` (see the module)."""
-        dp = np.asarray(own_p_m, dtype=float) - np.asarray(peer_p_m, dtype=float)
-        dz = np.asarray(own_zeta_rad, dtype=float) - np.asarray(peer_zeta_rad, dtype=float)
-        duration = max(
-            ramp_s,
-            float(np.linalg.norm(dp)) / speed_mps,
-            float(np.linalg.norm(dz)) / angular_speed_radps,
-        )
+        dp, dz = _gap(own_p_m, peer_p_m), _gap(own_zeta_rad, peer_zeta_rad)
+        duration = max(ramp_s, math.hypot(*dp) / speed_mps, math.hypot(*dz) / angular_speed_radps)
         return cls(start_s, dp, dz, duration)
 
     def remaining(self, t_s: float) -> float:
@@ -66,7 +65,11 @@ class ReengageOffset:
             return 1.0
         return max(0.0, 1.0 - (t_s - self.start_s) / self.duration_s)
 
-    def shifted(self, t_s: float, p_m: Array, zeta_rad: Array) -> tuple[Array, Array]:
+    def shifted(self, t_s: float, p_m: Floats, zeta_rad: Floats) -> tuple[Vec3, Vec3]:
         """Own pose as the coupling laws see it at ``t_s``: ``(p', ζ')``."""
         r = self.remaining(t_s)
-        return p_m - r * self.dp_m, zeta_rad - r * self.dzeta_rad
+        dp, dz = self.dp_m, self.dzeta_rad
+        return (
+            (p_m[0] - r * dp[0], p_m[1] - r * dp[1], p_m[2] - r * dp[2]),
+            (zeta_rad[0] - r * dz[0], zeta_rad[1] - r * dz[1], zeta_rad[2] - r * dz[2]),
+        )

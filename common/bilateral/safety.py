@@ -40,9 +40,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
+from zenoh_teleop.common.math.geometry import Floats
 
-from zenoh_teleop.common.math.geometry import Array
+Vec3 = tuple[float, float, float]
 
 MODES = ("engaged", "hold", "align")
 
@@ -137,38 +137,52 @@ class Limits:
     brake_gain: float = 50.0  # N per (m/s) beyond the speed limit (and N m per rad/s)
 
     def apply(
-        self, force: Array, torque: Array, v: Array, omega: Array
-    ) -> tuple[Array, Array, bool]:
-        """Saturated wrench (norms), with braking beyond the speed limits; True if limited."""
-        force = np.asarray(force, dtype=float)
-        torque = np.asarray(torque, dtype=float)
-        force, braked_f = _brake(force, v, self.max_speed_mps, self.brake_gain)
-        torque, braked_t = _brake(torque, omega, self.max_angular_speed_radps, self.brake_gain)
+        self,
+        force: Floats,
+        torque: Floats,
+        v: Floats,
+        omega: Floats,
+    ) -> tuple[Vec3, Vec3, bool]:
+        """Saturated wrench (norms), with braking beyond the speed limits; True if limited.
+
+        Three floats per vector (N, N m, m/s, rad/s) in and out."""
+        force, braked_f = _brake(_floats(force), v, self.max_speed_mps, self.brake_gain)
+        torque, braked_t = _brake(
+            _floats(torque), omega, self.max_angular_speed_radps, self.brake_gain
+        )
         force, saturated_f = _saturate(force, self.max_force_n)
         torque, saturated_t = _saturate(torque, self.max_torque_nm)
         return force, torque, braked_f or braked_t or saturated_f or saturated_t
 
 
-def _norm(x: Array) -> float:
-    """Euclidean norm of a 3-vector, as ``np.linalg.norm`` computes it (``sqrt(x·x)``)."""
-    return math.sqrt(float(x.dot(x)))
+def _floats(x: Floats) -> Vec3:
+    a, b, c = x
+    return (float(a), float(b), float(c))
 
 
-def _saturate(x: Array, limit: float) -> tuple[Array, bool]:
+def _norm(x: Floats) -> float:
+    """Euclidean norm of a 3-vector."""
+    a, b, c = x
+    return math.sqrt(a * a + b * b + c * c)
+
+
+def _saturate(x: Vec3, limit: float) -> tuple[Vec3, bool]:
     n = _norm(x)
     if n <= limit:
         return x, False
-    return x * (limit / n), True
+    k = limit / n
+    return (x[0] * k, x[1] * k, x[2] * k), True
 
 
-def _brake(wrench: Array, velocity: Array, max_speed: float, gain: float) -> tuple[Array, bool]:
+def _brake(wrench: Vec3, velocity: Floats, max_speed: float, gain: float) -> tuple[Vec3, bool]:
     """Beyond ``max_speed``, drop any push along the motion and add a braking term."""
-    velocity = np.asarray(velocity, dtype=float)
     speed = _norm(velocity)
     if speed <= max_speed:
         return wrench, False
-    direction = velocity / speed
-    along = float(wrench @ direction)
+    d0, d1, d2 = velocity[0] / speed, velocity[1] / speed, velocity[2] / speed
+    w0, w1, w2 = wrench
+    along = w0 * d0 + w1 * d1 + w2 * d2
     if along > 0.0:
-        wrench = wrench - along * direction
-    return wrench - gain * (speed - max_speed) * direction, True
+        w0, w1, w2 = w0 - along * d0, w1 - along * d1, w2 - along * d2
+    k = gain * (speed - max_speed)
+    return (w0 - k * d0, w1 - k * d1, w2 - k * d2), True

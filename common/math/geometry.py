@@ -19,11 +19,14 @@ All functions are pure and allocate their result; nothing here imports a simulat
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+# a few floats (a 3- or 6-vector): a tuple on the control tick's path, or an array
+Floats = Sequence[float] | Array
 
 _SMALL_ANGLE = 1e-6  # below this, Taylor series replace the closed forms (rad)
 
@@ -100,7 +103,7 @@ def _rotation_rows(x: float, y: float, z: float, a: float, b: float) -> list[lis
     ]
 
 
-def so3_exp(w: Array) -> Array:
+def so3_exp(w: Floats) -> Array:
     """Rotation matrix of the rotation vector ``w`` (Rodrigues' formula)."""
     x, y, z = float(w[0]), float(w[1]), float(w[2])
     a, b, _ = _exp_coefficients(x * x + y * y + z * z)
@@ -110,27 +113,39 @@ def so3_exp(w: Array) -> Array:
 def so3_log(R: Array) -> Array:
     """Rotation vector ``ξθ`` of a rotation matrix, θ in [0, π], accurate near 0 and π."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R)[:3, :3].tolist()
+    return np.array(so3_log_rows((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
+
+
+def so3_log_rows(
+    row0: Sequence[float], row1: Sequence[float], row2: Sequence[float]
+) -> tuple[float, float, float]:
+    """:func:`so3_log` of the rotation with these rows (the first three entries of each), on
+    floats: the tick's path, where a 4x4 pose comes as nested lists."""
+    r00, r01, r02 = row0[0], row0[1], row0[2]
+    r10, r11, r12 = row1[0], row1[1], row1[2]
+    r20, r21, r22 = row2[0], row2[1], row2[2]
     cos_theta = min(1.0, max(-1.0, 0.5 * (r00 + r11 + r22 - 1.0)))
-    # s = sk(R)^∨ = sin(θ) ξ, on floats (one array at the end)
+    # s = sk(R)^∨ = sin(θ) ξ
     s0, s1, s2 = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)
     sin_theta = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
     theta = math.atan2(sin_theta, cos_theta)
     if theta < _SMALL_ANGLE:
         k = 1.0 + theta * theta / 6.0
-        return np.array([s0 * k, s1 * k, s2 * k])
+        return (s0 * k, s1 * k, s2 * k)
     if math.pi - theta > 1e-3:
         k = theta / sin_theta
-        return np.array([s0 * k, s1 * k, s2 * k])
-    s = np.array([s0, s1, s2])
+        return (s0 * k, s1 * k, s2 * k)
     # Near π the skew part vanishes; read the axis from the symmetric part
     # R + Rᵀ = 2 cosθ I + 2 (1 - cosθ) ξ ξᵀ, taking the best-conditioned column.
+    R = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]])
     B = 0.5 * (R + R.T) - cos_theta * np.eye(3)
-    k = int(np.argmax(np.diag(B)))
-    axis = B[:, k] / math.sqrt(max(B[k, k], 1e-300))
+    k_col = int(np.argmax(np.diag(B)))
+    axis = B[:, k_col] / math.sqrt(max(B[k_col, k_col], 1e-300))
     axis /= np.linalg.norm(axis)
-    if float(axis @ s) < 0.0:  # keep the sign the skew part still carries
+    if float(axis @ np.array([s0, s1, s2])) < 0.0:  # keep the sign the skew part still carries
         axis = -axis
-    return axis * theta
+    x, y, z = (axis * theta).tolist()
+    return (x, y, z)
 
 
 def _left_jacobian_inv(w: Array) -> Array:
@@ -144,7 +159,7 @@ def _left_jacobian_inv(w: Array) -> Array:
     return np.eye(3) - 0.5 * W + c * (W @ W)
 
 
-def se3_exp(xi: Array) -> Array:
+def se3_exp(xi: Floats) -> Array:
     """Pose ``exp(hat6(ξ))`` of a twist ``ξ = [v; ω]`` integrated for unit time.
 
     The translation is ``V v`` with the left Jacobian
@@ -178,7 +193,7 @@ def make_pose(R: Array, p: Array) -> Array:
     return g
 
 
-def pose_from_rotvec(p: Array, zeta: Array) -> Array:
+def pose_from_rotvec(p: Floats, zeta: Floats) -> Array:
     """Pose from a translation (m) and a rotation vector (rad)."""
     return make_pose(so3_exp(np.asarray(zeta, dtype=float)), np.asarray(p, dtype=float))
 

@@ -17,7 +17,7 @@ from zenoh_teleop.common.bilateral.messages import Role, StateDecoder, StateMess
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.safety import CouplingSupervisor
 from zenoh_teleop.common.bilateral.stability import Verdict
-from zenoh_teleop.common.math.geometry import Array
+from zenoh_teleop.common.math.geometry import Array, Floats
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 
 TelemetrySink = Callable[[dict[str, Any]], None]
@@ -26,7 +26,8 @@ TelemetrySink = Callable[[dict[str, Any]], None]
 class ExternalWrench(Protocol):
     """What acts on the robot from outside the controller (operator or environment)."""
 
-    def wrench(self, t_s: float, g_co_true: Array, V_true: Array) -> Wrench: ...
+    def wrench(self, t_s: float, g_co_true: Array, V_true: Floats) -> Wrench:
+        """``V_true``: the true body velocity ``[v; ω]`` (six floats, m/s and rad/s)."""
 
 
 class FeatureSource(Protocol):
@@ -52,7 +53,7 @@ class RobotWorld(Protocol):
 
     def body_velocity(self) -> Array: ...
 
-    def apply_body_wrench(self, force_b: Array, torque_b: Array) -> None: ...
+    def apply_body_wrench(self, force_b: Floats, torque_b: Floats) -> None: ...
 
     def step(self, n: int = 1) -> None: ...
 

@@ -98,7 +98,7 @@ class TeleopNode(EndpointNode):
             min_points=scenario.observer.min_points,
         )
         g_est = self.observer.g_co
-        self._V_meas = world.body_velocity()
+        self._V_meas: list[float] = world.body_velocity().tolist()  # V^b_wc, m/s and rad/s
         self.endpoint = CouplingEndpoint(
             role,
             sid,
@@ -107,7 +107,12 @@ class TeleopNode(EndpointNode):
             scenario.robot.inertia,
             run.control_hz,
             wall_clock,
-            RobotState(g_est[:3, 3], so3_log(g_est[:3, :3]), self._V_meas[:3], self._V_meas[3:]),
+            RobotState(
+                tuple(g_est[:3, 3].tolist()),
+                tuple(so3_log(g_est[:3, :3]).tolist()),
+                tuple(self._V_meas[:3]),
+                tuple(self._V_meas[3:]),
+            ),
         )
         self.counters = NodeCounters()
         self._next_frame_s = 0.0
@@ -117,7 +122,7 @@ class TeleopNode(EndpointNode):
         n_snap = scenario.camera.snapshots if hasattr(features, "last_image") else 0
         self._snapshot_times = [k * run.duration_s / max(n_snap, 1) for k in range(n_snap)]
         self.camera_snapshots: list[CameraSnapshot] = []
-        self.last_external = Wrench(np.zeros(3), np.zeros(3))
+        self.last_external = Wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         self._last_frame: FeatureFrame | None = None
         self._points_stream: Any = None  # (FrameStreamer, _LatestPayload) of stream_points()
 
@@ -170,18 +175,21 @@ class TeleopNode(EndpointNode):
         V_meas = self._V_meas
         est = self.observer.estimate(V_meas)
         if self._measured_velocity:
-            own = RobotState(est.p_co, est.zeta_co, V_meas[:3], V_meas[3:])
+            v0, v1, v2, w0, w1, w2 = V_meas
+            own = RobotState(est.p_co, est.zeta_co, (v0, v1, v2), (w0, w1, w2))
         else:
             own = RobotState(est.p_co, est.zeta_co, est.v, est.omega)
         control = self.endpoint.control(own, self.dt_s)
         external = self.external.wrench(t, g_true, V_meas)
-        self.world.apply_body_wrench(
-            control.force + external.force, control.torque + external.torque
-        )
+        (f0, f1, f2), (ef0, ef1, ef2) = control.force, external.force
+        (t0, t1, t2), (et0, et1, et2) = control.torque, external.torque
+        self.world.apply_body_wrench((f0 + ef0, f1 + ef1, f2 + ef2), (t0 + et0, t1 + et1, t2 + et2))
         self.world.step(self.substeps)
-        V_next = self.world.body_velocity()
+        V_next = self.world.body_velocity().tolist()
         # trapezoidal odometry over the period: the observer sees the mean body velocity
-        self.observer.predict(0.5 * (V_meas + V_next), self.dt_s)
+        self.observer.predict(
+            [0.5 * (a + b) for a, b in zip(V_meas, V_next, strict=True)], self.dt_s
+        )
         self._V_meas = V_next
         self.last_external = external
         self.counters.ticks += 1
@@ -207,12 +215,12 @@ class TeleopNode(EndpointNode):
         return {
             "t": t,
             "wall": self._wall(),
-            "p_co": own.p_co.tolist(),
-            "zeta_co": own.zeta_co.tolist(),
+            "p_co": [float(x) for x in own.p_co],
+            "zeta_co": [float(x) for x in own.zeta_co],
             "p_co_true": g_true[:3, 3].tolist(),
             "zeta_co_true": so3_log(g_true[:3, :3]).tolist(),
-            "f_ext": self.last_external.force.tolist(),
-            "tau_ext": self.last_external.torque.tolist(),
+            "f_ext": [float(x) for x in self.last_external.force],
+            "tau_ext": [float(x) for x in self.last_external.torque],
             "n_features": self._feature_count,
             **self.endpoint.telemetry_columns(own),
         }

@@ -34,7 +34,7 @@ import numpy as np
 
 from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import is_finite_real
-from zenoh_teleop.common.math.geometry import Array, inverse, make_pose, rotz
+from zenoh_teleop.common.math.geometry import Array, Floats, inverse, make_pose, rotz
 from zenoh_teleop.common.sim.quiet import silenced_c_output
 from zenoh_teleop.common.sim.world import BulletWorld
 
@@ -341,7 +341,7 @@ class QuadrotorWorld(BulletWorld):
 
     # ---------------------------------------------------------------- actuation
 
-    def apply_body_wrench(self, force_b: Array, torque_b: Array) -> None:
+    def apply_body_wrench(self, force_b: Floats, torque_b: Floats) -> None:
         """Hold a body-frame force (N) and torque (N m) on the body until changed.
 
         The force stays fixed to the body: each physics step maps it to the world frame with
@@ -350,16 +350,33 @@ class QuadrotorWorld(BulletWorld):
         cannot be realised by the 4 DOF and are dropped, as a real quadrotor's attitude loop
         would reject them.
         """
-        f = np.asarray(force_b, dtype=float)
-        t = np.asarray(torque_b, dtype=float)
-        if f.shape != (3,) or t.shape != (3,):
+        if (
+            type(force_b) is tuple
+            and type(torque_b) is tuple
+            and len(force_b) == len(torque_b) == 3
+        ):
+            fx, fy, fz = force_b
+            tx, ty, tz = torque_b
+        else:
+            f = np.asarray(force_b, dtype=float)
+            t = np.asarray(torque_b, dtype=float)
+            if f.shape != (3,) or t.shape != (3,):
+                raise ValueError(
+                    f"force_b and torque_b must have shape (3,), got {f.shape} and {t.shape}"
+                )
+            fx, fy, fz = f.tolist()
+            tx, ty, tz = t.tolist()
+        if not (
+            math.isfinite(fx)
+            and math.isfinite(fy)
+            and math.isfinite(fz)
+            and math.isfinite(tx)
+            and math.isfinite(ty)
+            and math.isfinite(tz)
+        ):
             raise ValueError(
-                f"force_b and torque_b must have shape (3,), got {f.shape} and {t.shape}"
+                f"body wrench must be finite, got force {force_b} and torque {torque_b}"
             )
-        fx, fy, fz = f.tolist()
-        tx, ty, tz = t.tolist()
-        if not all(map(math.isfinite, (fx, fy, fz, tx, ty, tz))):
-            raise ValueError(f"body wrench must be finite, got force {f} and torque {t}")
         self._force_b = (fx, fy, fz)
         self._rotate_force = fx != 0.0 or fy != 0.0
         # Body z is world -z at every yaw, so fz and τz need no per-step rotation.

@@ -25,8 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zenoh_teleop.common.math.geometry import Array, adjoint_apply, inverse, se3_exp, so3_log
+from zenoh_teleop.common.math.geometry import Array, Floats, inverse, se3_exp, so3_log, so3_log_rows
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
+
+Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -34,14 +36,15 @@ class ObserverEstimate:
     """What the observer tells the controller, all in the camera frame.
 
     ``p_co`` (m) and ``zeta_co`` (rad) describe ``ḡ_co``; ``v`` (m/s) and ``omega`` (rad/s)
-    are the camera body velocity recovered from the estimate's rate (eqs. 18-19, 53).
+    are the camera body velocity recovered from the estimate's rate (eqs. 18-19, 53); three
+    floats each.
     """
 
     g_co: Array
-    p_co: Array
-    zeta_co: Array
-    v: Array
-    omega: Array
+    p_co: Vec3
+    zeta_co: Vec3
+    v: Vec3
+    omega: Vec3
 
 
 class VisualMotionObserver:
@@ -60,12 +63,14 @@ class VisualMotionObserver:
         self.gain = np.asarray(gain, dtype=float).reshape(6)
         self.min_points = int(min_points)
         self.g_co = np.array(g_co_initial, dtype=float)
-        self.error = np.zeros(6)  # remaining estimation error e_e, predicted between frames
+        # remaining estimation error e_e (six floats), predicted between frames
+        self.error: list[float] = [0.0] * 6
         self.frames = 0
         self.frames_without_features = 0
         self.last_frame_ok = False
-        self._correction_velocity = np.zeros(6)  # K_e e at the latest step (1/s units)
-        self._decay_dt_s, self._decay = math.nan, np.ones(6)  # exp(-K_e dt) of the last dt
+        self._gain = self.gain.tolist()
+        self._correction_velocity = [0.0] * 6  # K_e e at the latest step (1/s units)
+        self._decay_dt_s, self._decay = math.nan, [1.0] * 6  # exp(-K_e dt) of the last dt
 
     def correct(self, frame: FeatureFrame) -> bool:
         """Measure ``e_e`` from a frame (eq. 4). Returns False if it had too few points.
@@ -77,7 +82,7 @@ class VisualMotionObserver:
         if frame.ids.size < self.min_points:
             self.frames_without_features += 1
             self.last_frame_ok = False
-            self.error = np.zeros(6)
+            self.error = [0.0] * 6
             return False
         pts = self.points_o[frame.ids]
         predicted = self.camera.features(self.g_co, pts)
@@ -87,36 +92,48 @@ class VisualMotionObserver:
         # non-degenerate points, and a 6x6 solve is far cheaper than an SVD at 30 Hz
         JtJ = J.T @ J
         try:
-            self.error = np.asarray(np.linalg.solve(JtJ, J.T @ residual), dtype=float)
+            self.error = np.linalg.solve(JtJ, J.T @ residual).tolist()
         except np.linalg.LinAlgError:
-            self.error = np.asarray(np.linalg.lstsq(J, residual, rcond=None)[0], dtype=float)
+            self.error = np.linalg.lstsq(J, residual, rcond=None)[0].tolist()
         self.last_frame_ok = True
         return True
 
-    def predict(self, V_wc: Array, dt_s: float) -> None:
-        """Advance the estimate by ``dt_s`` with the camera body velocity ``V_wc = [v; ω]``."""
+    def predict(self, V_wc: Floats, dt_s: float) -> None:
+        """Advance the estimate by ``dt_s`` with the camera body velocity ``V_wc = [v; ω]``
+        (six floats, m/s and rad/s)."""
         if dt_s != self._decay_dt_s:  # the control period is fixed: one exp per run
-            self._decay_dt_s, self._decay = dt_s, np.exp(-self.gain * dt_s)
-        decay = self._decay
-        correction = (1.0 - decay) * self.error  # ∫ K_e e dt over the step
-        self._correction_velocity = self.gain * self.error
-        self.error = decay * self.error
-        motion = se3_exp(-np.asarray(V_wc, dtype=float) * dt_s)
+            self._decay_dt_s, self._decay = dt_s, np.exp(-self.gain * dt_s).tolist()
+        error = self.error
+        # ∫ K_e e dt over the step, K_e e now, and the error propagated: e <- exp(-K_e dt) e
+        correction = [(1.0 - k) * e for k, e in zip(self._decay, error, strict=True)]
+        self._correction_velocity = [g * e for g, e in zip(self._gain, error, strict=True)]
+        self.error = [k * e for k, e in zip(self._decay, error, strict=True)]
+        motion = se3_exp([-x * dt_s for x in V_wc])
         self.g_co = motion @ self.g_co @ se3_exp(correction)
 
-    def estimate(self, V_wc: Array) -> ObserverEstimate:
+    def estimate(self, V_wc: Floats) -> ObserverEstimate:
         """Current estimate, with the camera velocity recovered from ``dḡ_co/dt``.
 
         ``V̄^b_co = -Ad(ḡ⁻¹) V_wc + K_e e``; the camera velocity that explains it is
         ``-Ad(ḡ) V̄^b_co = V_wc - Ad(ḡ) K_e e`` (eq. 53 rewritten with the exact rate).
         """
-        V_est = np.asarray(V_wc, dtype=float) - adjoint_apply(self.g_co, self._correction_velocity)
+        row0, row1, row2, _ = self.g_co.tolist()
+        c = self._correction_velocity
+        # Ad(ḡ) [c_v; c_ω] = [R c_v + p × R c_ω; R c_ω]
+        w0 = row0[0] * c[3] + row0[1] * c[4] + row0[2] * c[5]
+        w1 = row1[0] * c[3] + row1[1] * c[4] + row1[2] * c[5]
+        w2 = row2[0] * c[3] + row2[1] * c[4] + row2[2] * c[5]
+        p0, p1, p2 = row0[3], row1[3], row2[3]
+        l0 = row0[0] * c[0] + row0[1] * c[1] + row0[2] * c[2] + (p1 * w2 - p2 * w1)
+        l1 = row1[0] * c[0] + row1[1] * c[1] + row1[2] * c[2] + (p2 * w0 - p0 * w2)
+        l2 = row2[0] * c[0] + row2[1] * c[1] + row2[2] * c[2] + (p0 * w1 - p1 * w0)
+        V = V_wc
         return ObserverEstimate(
             g_co=self.g_co,
-            p_co=self.g_co[:3, 3].copy(),
-            zeta_co=so3_log(self.g_co[:3, :3]),
-            v=V_est[:3],
-            omega=V_est[3:],
+            p_co=(p0, p1, p2),
+            zeta_co=so3_log_rows(row0, row1, row2),
+            v=(V[0] - l0, V[1] - l1, V[2] - l2),
+            omega=(V[3] - w0, V[4] - w1, V[5] - w2),
         )
 
     def error_to(self, g_co_true: Array) -> tuple[float, float]:

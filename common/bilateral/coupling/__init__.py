@@ -16,11 +16,14 @@ channel monitor in :mod:`zenoh_teleop.common.bilateral.coupling.energy`.
 from __future__ import annotations
 
 from zenoh_teleop.common.bilateral.coupling.base import (
+    ZERO3,
     ChannelSample,
     CouplingConfigError,
     CouplingGains,
     CouplingLaw,
+    Vec3,
     check_side,
+    per_axis,
 )
 from zenoh_teleop.common.bilateral.coupling.damping import (
     DampingLaw,
@@ -36,6 +39,7 @@ LAW_NAMES: tuple[str, ...] = ("paper", "damping", "wave", "popc")
 
 __all__ = [
     "LAW_NAMES",
+    "ZERO3",
     "ChannelEnergyMonitor",
     "ChannelSample",
     "CouplingConfigError",
@@ -45,11 +49,13 @@ __all__ = [
     "PaperLaw",
     "PassivityControlledLaw",
     "PortEnergy",
+    "Vec3",
     "WaveMaster",
     "WaveSlave",
     "check_damping_condition",
     "make_law",
     "minimum_damping",
+    "per_axis",
 ]
 
 

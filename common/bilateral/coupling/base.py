@@ -9,6 +9,10 @@ standard coordinates, three independent axes with diagonal gains (all vectors el
 * the returned force/torque ``F_own`` (N or N m) is the control force applied to this robot,
   with the same sign as ``q`` (a positive ``F_own`` accelerates ``q`` upwards).
 
+Since the gains are diagonal, each law is written once for one axis, on floats, and mapped
+over the three (:func:`per_axis`); samples, forces and the law's state vectors are tuples of
+three floats (a numpy call per 3-vector costs more than the arithmetic it does).
+
 The peer's data arrive as messages, delayed, possibly jittered, reordered or lost. Each message
 carries the peer's :class:`ChannelSample` and a few extra float fields. :meth:`CouplingLaw.outgoing`
 returns these fields under *bare* names (``"e_in"``, ``"u"``, ...); the caller namespaces them
@@ -26,14 +30,14 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
 
 from zenoh_teleop.common.bilateral.coupling.energy import PortEnergy
 from zenoh_teleop.common.config.errors import ConfigError
-from zenoh_teleop.common.math.geometry import Array
+from zenoh_teleop.common.math.geometry import Floats
 
 Vec3 = tuple[float, float, float]
 Fields = Mapping[str, tuple[float, ...]]
@@ -46,10 +50,20 @@ class CouplingConfigError(ConfigError):
 
 @dataclass(frozen=True)
 class ChannelSample:
-    """One robot's channel: coordinate ``q`` (m or rad) and velocity ``qdot`` (m/s or rad/s)."""
+    """One robot's channel: coordinate ``q`` (m or rad) and velocity ``qdot`` (m/s or rad/s),
+    three floats each (any 3-sequence is read; the laws build tuples)."""
 
-    q: Array
-    qdot: Array
+    q: Floats
+    qdot: Floats
+
+
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
+def per_axis(law: Callable[..., float], *columns: Floats) -> Vec3:
+    """``law`` applied to each axis: ``(law(a[0], b[0], ...), law(a[1], ...), law(a[2], ...))``."""
+    x, y, z = map(law, *columns)
+    return (x, y, z)
 
 
 # name -> (lowest, highest, whether the lowest is excluded, unit and meaning)
@@ -132,17 +146,17 @@ def check_side(side: str) -> str:
     return side
 
 
-def read_vec3(fields_: Fields, name: str) -> Array | None:
-    """Field ``name`` as a (3,) array, or None if it is missing or not 3 finite numbers."""
+def read_vec3(fields_: Fields, name: str) -> Vec3 | None:
+    """Field ``name`` as three floats, or None if it is missing or not 3 finite numbers."""
     value = fields_.get(name)
     if not isinstance(value, tuple | list) or len(value) != 3:
         return None
-    x, y, z = value
-    if type(x) is float and type(y) is float and type(z) is float:  # what a decoder hands over
-        finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
-        return np.array(value) if finite else None
-    a = np.array(value, dtype=float)
-    return a if bool(np.all(np.isfinite(a))) else None
+    try:
+        x, y, z = float(value[0]), float(value[1]), float(value[2])
+    except (TypeError, ValueError):
+        return None
+    finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+    return (x, y, z) if finite else None
 
 
 class CouplingLaw(ABC):
@@ -165,8 +179,8 @@ class CouplingLaw(ABC):
         self.energy = PortEnergy()
         self.peer: ChannelSample | None = None
         self.peer_sent_at_s = -math.inf
-        self.peer_e_in = np.zeros(3)
-        self.peer_e_out = np.zeros(3)
+        self.peer_e_in: Vec3 = ZERO3
+        self.peer_e_out: Vec3 = ZERO3
         self.stale_messages = 0
 
     def outgoing(self) -> dict[str, tuple[float, ...]]:
@@ -194,7 +208,7 @@ class CouplingLaw(ABC):
             self.peer_e_out = e_out
         self._on_receive(fields_)
 
-    def update(self, own: ChannelSample, dt_s: float) -> Array:
+    def update(self, own: ChannelSample, dt_s: float) -> Vec3:
         """Force/torque ``F_own`` on this robot for the coming control period of ``dt_s`` (s)."""
         if not dt_s > 0.0:
             raise ValueError(f"dt_s = {dt_s!r}: must be > 0")
@@ -204,7 +218,7 @@ class CouplingLaw(ABC):
         return force
 
     @abstractmethod
-    def _force(self, own: ChannelSample, dt_s: float) -> Array:
+    def _force(self, own: ChannelSample, dt_s: float) -> Vec3:
         """The law itself; ``self.energy`` already includes the last period's work."""
 
     def _on_receive(self, fields_: Fields) -> None:  # noqa: B027 - optional hook

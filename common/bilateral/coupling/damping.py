@@ -44,12 +44,21 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
-from zenoh_teleop.common.bilateral.coupling.base import ChannelSample, CouplingGains, CouplingLaw
-from zenoh_teleop.common.math.geometry import Array
+from zenoh_teleop.common.bilateral.coupling.base import (
+    ChannelSample,
+    CouplingGains,
+    CouplingLaw,
+    Vec3,
+    per_axis,
+)
+from zenoh_teleop.common.bilateral.coupling.paper import damper_force
 
 AXES = ("x", "y", "z")
+
+
+def p_plus_d_force(K_p: float, d: float, q: float, qdot: float, q_peer: float) -> float:
+    """One axis of ``F = -K_p (q - q_peer) - d qdot`` (N)."""
+    return -K_p * (q - q_peer) + -d * qdot
 
 
 class DampingLaw(CouplingLaw):
@@ -57,15 +66,13 @@ class DampingLaw(CouplingLaw):
 
     def __init__(self, side: str, gains: CouplingGains) -> None:
         super().__init__(side)
-        self.K_p = np.array(gains.K_p)
-        self.d = np.array(gains.damping)
+        self.K_p, self.d = gains.K_p, gains.damping
 
-    def _force(self, own: ChannelSample, dt_s: float) -> Array:
-        local: Array = -self.d * own.qdot
+    def _force(self, own: ChannelSample, dt_s: float) -> Vec3:
         peer = self.peer
         if peer is None:
-            return local
-        return -self.K_p * (own.q - peer.q) + local
+            return per_axis(damper_force, self.d, own.qdot)
+        return per_axis(p_plus_d_force, self.K_p, self.d, own.q, own.qdot, peer.q)
 
 
 def minimum_damping(K_p_m: float, K_p_s: float, round_trip_s: float) -> float:

@@ -26,7 +26,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from zenoh_teleop.common.math.geometry import Array
+from zenoh_teleop.common.math.geometry import Array, Floats
 
 
 class PortEnergy:
@@ -34,49 +34,53 @@ class PortEnergy:
 
     Call :meth:`step` with the velocity at the start of each control period, then
     :meth:`apply` with the force chosen for it (the coupling laws do both in ``update``).
+    ``e_in`` and ``e_out`` are three floats each.
     """
 
     def __init__(self) -> None:
-        self.e_in = np.zeros(3)
-        self.e_out = np.zeros(3)
+        self.e_in: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.e_out: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.elapsed_s = 0.0
-        self._force = (0.0, 0.0, 0.0)
+        self._force: Floats = (0.0, 0.0, 0.0)
 
-    def step(self, qdot: Array, dt_s: float) -> None:
+    def step(self, qdot: Floats, dt_s: float) -> None:
         """Add the work of the force held over the last ``dt_s`` (s), ending at ``qdot`` (m/s).
 
-        Per axis, ``P = -F_{k-1} · qdot_k``: ``e_in += max(P, 0) dt``, ``e_out += max(-P, 0) dt``
-        (on Python floats: three axes are cheaper so than as a dozen numpy calls).
+        Per axis, ``P = -F_{k-1} · qdot_k``: ``e_in += max(P, 0) dt``, ``e_out += max(-P, 0) dt``.
         """
-        e_in, e_out = self.e_in, self.e_out
-        (i0, i1, i2), (o0, o1, o2) = e_in.tolist(), e_out.tolist()
-        (f0, f1, f2), (v0, v1, v2) = self._force, np.asarray(qdot).tolist()
+        (i0, i1, i2), (o0, o1, o2) = self.e_in, self.e_out
+        (f0, f1, f2), (v0, v1, v2) = self._force, qdot
         p0, p1, p2 = -f0 * v0, -f1 * v1, -f2 * v2
-        e_in[0], e_in[1], e_in[2] = (
+        self.e_in = (
             i0 + max(p0, 0.0) * dt_s,
             i1 + max(p1, 0.0) * dt_s,
             i2 + max(p2, 0.0) * dt_s,
         )
-        e_out[0], e_out[1], e_out[2] = (
+        self.e_out = (
             o0 + max(-p0, 0.0) * dt_s,
             o1 + max(-p1, 0.0) * dt_s,
             o2 + max(-p2, 0.0) * dt_s,
         )
         self.elapsed_s += dt_s
 
-    def apply(self, force: Array) -> None:
-        """The force ``F_own`` (N) applied to the robot from now until the next :meth:`step`."""
-        fx, fy, fz = np.asarray(force, dtype=float).tolist()
-        self._force = (fx, fy, fz)
+    def apply(self, force: Floats) -> None:
+        """The force ``F_own`` (N, three floats) held on the robot until the next :meth:`step`."""
+        self._force = force
 
     @property
     def net(self) -> Array:
         """Energy absorbed by the channel at this port so far, ``e_in - e_out`` (J per axis)."""
-        return self.e_in - self.e_out
+        return np.subtract(self.e_in, self.e_out)
+
+    @property
+    def net_total_j(self) -> float:
+        """``e_in - e_out`` summed over the axes (J)."""
+        (i0, i1, i2), (o0, o1, o2) = self.e_in, self.e_out
+        return (i0 - o0) + (i1 - o1) + (i2 - o2)
 
     def fields(self) -> dict[str, tuple[float, ...]]:
         """Message fields ``e_in`` and ``e_out`` (J per axis; bare names)."""
-        return {"e_in": tuple(self.e_in.tolist()), "e_out": tuple(self.e_out.tolist())}
+        return {"e_in": self.e_in, "e_out": self.e_out}
 
 
 def _total(fields: Mapping[str, tuple[float, ...]], name: str) -> float | None:
@@ -123,7 +127,8 @@ class ChannelEnergyMonitor:
 
     def record_own(self, t_s: float, energy: PortEnergy) -> None:
         """This side's port energies at time ``t_s`` (s); call once per control period."""
-        self._own.append((t_s, float(energy.e_in.sum()), float(energy.e_out.sum())))
+        (i0, i1, i2), (o0, o1, o2) = energy.e_in, energy.e_out
+        self._own.append((t_s, i0 + i1 + i2, o0 + o1 + o2))
         while len(self._own) > 2 and self._own[0][0] < t_s - self.history_s:
             self._own.popleft()
 

@@ -11,10 +11,26 @@ energy into the robots (see tests/unit/common/coupling). Kept as the reference a
 
 from __future__ import annotations
 
-import numpy as np
+from zenoh_teleop.common.bilateral.coupling.base import (
+    ChannelSample,
+    CouplingGains,
+    CouplingLaw,
+    Vec3,
+    per_axis,
+)
 
-from zenoh_teleop.common.bilateral.coupling.base import ChannelSample, CouplingGains, CouplingLaw
-from zenoh_teleop.common.math.geometry import Array
+
+def pd_force(
+    K_p: float, K_v: float, d: float, q: float, qdot: float, q_peer: float, qdot_peer: float
+) -> float:
+    """One axis of ``F = -K_v (qdot - qdot_peer) - K_p (q - q_peer) - d qdot`` (eqs. 16-17,
+    51-52)."""
+    return -K_v * (qdot - qdot_peer) - K_p * (q - q_peer) + -d * qdot
+
+
+def damper_force(d: float, qdot: float) -> float:
+    """One axis of the local damping ``-d qdot`` (N), all a law applies before a peer sample."""
+    return -d * qdot
 
 
 class PaperLaw(CouplingLaw):
@@ -22,15 +38,10 @@ class PaperLaw(CouplingLaw):
 
     def __init__(self, side: str, gains: CouplingGains) -> None:
         super().__init__(side)
-        self.K_p = np.array(gains.K_p)
-        self.K_v = np.array(gains.K_v)
-        self.d = np.array(gains.damping)
-        self._minus_d, self._minus_K_v = -self.d, -self.K_v  # the same products, fewer calls
+        self.K_p, self.K_v, self.d = gains.K_p, gains.K_v, gains.damping
 
-    def _force(self, own: ChannelSample, dt_s: float) -> Array:
-        # F = -K_v (qdot - qdot_peer) - K_p (q - q_peer) - d qdot  (eqs. 16-17, 51-52)
-        local: Array = self._minus_d * own.qdot
+    def _force(self, own: ChannelSample, dt_s: float) -> Vec3:
         peer = self.peer
         if peer is None:
-            return local
-        return self._minus_K_v * (own.qdot - peer.qdot) - self.K_p * (own.q - peer.q) + local
+            return per_axis(damper_force, self.d, own.qdot)
+        return per_axis(pd_force, self.K_p, self.K_v, self.d, own.q, own.qdot, peer.q, peer.qdot)

@@ -42,16 +42,30 @@ order of magnitude below the P+d bound) makes it settle.
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from zenoh_teleop.common.bilateral.coupling.base import ChannelSample, CouplingGains, CouplingLaw
-from zenoh_teleop.common.math.geometry import Array
+from zenoh_teleop.common.bilateral.coupling.base import (
+    ZERO3,
+    ChannelSample,
+    CouplingGains,
+    CouplingLaw,
+    Vec3,
+)
+
+
+def passive_clip(force: float, v0: float, budget_j: float, gain: float, dt_s: float) -> float:
+    """The force closest to ``force`` whose work over the period ``F·(v0 + F·gain)·dt`` stays
+    within ``max(budget_j, 0)`` (one axis; ``gain`` = dt/m in m/s per N)."""
+    # F·(v0 + F·gain)·dt ≤ B holds for F in [lo, hi] ∋ 0
+    room = math.sqrt(v0 * v0 + 4.0 * gain * max(budget_j, 0.0) / dt_s)
+    lo, hi = (-v0 - room) / (2.0 * gain), (-v0 + room) / (2.0 * gain)
+    return min(max(force, lo), hi)
 
 
 class PassivityControlledLaw(CouplingLaw):
     """PD coupling with passivity observer/controller on this side's port.
 
-    Attributes:
+    Attributes (three floats each, but the count):
         budget_j: ``W`` per axis at the last update (J).
         reduction: PD force minus the applied force in the last update (N per axis).
         pc_active_steps: number of updates in which the PC acted on some axis.
@@ -59,37 +73,40 @@ class PassivityControlledLaw(CouplingLaw):
 
     def __init__(self, side: str, gains: CouplingGains) -> None:
         super().__init__(side)
-        self.K_p = np.array(gains.K_p)
-        self.K_v = np.array(gains.K_v)
-        self.d = np.array(gains.damping)
-        self.mass = np.array(gains.popc_mass)
+        self.K_p, self.K_v, self.d = gains.K_p, gains.K_v, gains.damping
+        self.mass = gains.popc_mass
         self.share = gains.popc_share
-        self.budget_j = np.zeros(3)
-        self.reduction = np.zeros(3)
+        self.budget_j: Vec3 = ZERO3
+        self.reduction: Vec3 = ZERO3
         self.pc_active_steps = 0
-        self._qdot_prev: Array | None = None
-        self._force_prev = np.zeros(3)
+        self._qdot_prev: Vec3 | None = None
+        self._force_prev: Vec3 = ZERO3
 
-    def _force(self, own: ChannelSample, dt_s: float) -> Array:
-        qdot = own.qdot
-        force: Array = -self.d * qdot
-        peer = self.peer
-        if peer is not None:
-            force = force - self.K_v * (qdot - peer.qdot) - self.K_p * (own.q - peer.q)
-        gain = dt_s / self.mass  # velocity change per N over one period (m/s per N)
-        v0 = np.array(qdot, dtype=float)
-        if self._qdot_prev is not None:
-            v0 += (qdot - self._qdot_prev) - self._force_prev * gain
-        e = self.energy
-        budget = (1.0 - self.share) * e.e_in + self.share * self.peer_e_in - e.e_out
-        self.budget_j = budget
-        # work over the period F·(v0 + F·gain)·dt ≤ B holds for F in [lo, hi] ∋ 0
-        room = np.sqrt(v0 * v0 + 4.0 * gain * np.maximum(budget, 0.0) / dt_s)
-        lo, hi = (-v0 - room) / (2.0 * gain), (-v0 + room) / (2.0 * gain)
-        applied = np.clip(force, lo, hi)
-        self.reduction = force - applied
-        if bool(np.any(self.reduction != 0.0)):
+    def _force(self, own: ChannelSample, dt_s: float) -> Vec3:
+        peer, e, share = self.peer, self.energy, self.share
+        applied, budgets, reductions = [], [], []
+        for axis in range(3):
+            q, qdot = own.q[axis], own.qdot[axis]
+            force = -self.d[axis] * qdot
+            if peer is not None:
+                force = (
+                    force
+                    - self.K_v[axis] * (qdot - peer.qdot[axis])
+                    - self.K_p[axis] * (q - peer.q[axis])
+                )
+            gain = dt_s / self.mass[axis]  # velocity change per N over one period (m/s per N)
+            v0 = qdot
+            if self._qdot_prev is not None:
+                v0 = qdot + ((qdot - self._qdot_prev[axis]) - self._force_prev[axis] * gain)
+            budget = (1.0 - share) * e.e_in[axis] + share * self.peer_e_in[axis] - e.e_out[axis]
+            out = passive_clip(force, v0, budget, gain, dt_s)
+            applied.append(out)
+            budgets.append(budget)
+            reductions.append(force - out)
+        self.budget_j = (budgets[0], budgets[1], budgets[2])
+        self.reduction = (reductions[0], reductions[1], reductions[2])
+        if any(r != 0.0 for r in reductions):
             self.pc_active_steps += 1
-        self._qdot_prev = np.array(qdot, dtype=float)
-        self._force_prev = applied
-        return applied
+        self._qdot_prev = (float(own.qdot[0]), float(own.qdot[1]), float(own.qdot[2]))
+        self._force_prev = (applied[0], applied[1], applied[2])
+        return self._force_prev

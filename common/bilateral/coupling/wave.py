@@ -42,18 +42,40 @@ variable delay or loss; use ``popc`` on such links.
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
 from zenoh_teleop.common.bilateral.coupling.base import (
+    ZERO3,
     ChannelSample,
     CouplingGains,
     CouplingLaw,
     Fields,
+    Vec3,
     read_vec3,
 )
-from zenoh_teleop.common.math.geometry import Array
 
 RESERVE_CAP_J = 1.0  # J per axis: bounds what a drift correction can release at once
+
+
+def _vec3(values: list[float]) -> Vec3:
+    x, y, z = values
+    return (x, y, z)
+
+
+def _tracking_force(
+    K_p: float,
+    K_v: float,
+    b: float,
+    sqrt_2b: float,
+    u: float,
+    rate: float,
+    qdot: float,
+    q_d: float,
+    q: float,
+) -> float:
+    """One axis of the slave's PD ``F_s = K_v (qdot_d - qdot) + K_p (q_d - q)`` with the wave
+    relation ``b qdot_w = sqrt(2b) u - F_s`` solved in (``qdot_d = qdot_w + rate``)."""
+    return (K_v * (sqrt_2b * u / b + rate - qdot) + K_p * (q_d - q)) / (1.0 + K_v / b)
 
 
 class WaveMaster(CouplingLaw):
@@ -61,37 +83,49 @@ class WaveMaster(CouplingLaw):
 
     def __init__(self, gains: CouplingGains) -> None:
         super().__init__("master")
-        self.b = np.array(gains.wave_b)
-        self.sqrt_2b = np.sqrt(2.0 * self.b)
-        self.d = np.array(gains.damping)
-        self.v_received = np.zeros(3)
-        self.u = np.zeros(3)
-        self.U = np.zeros(3)
-        self._impulse = np.zeros(3)  # ∫F_m dt before this period (N s)
+        self.b = gains.wave_b
+        self.sqrt_2b: Vec3 = _vec3([math.sqrt(2.0 * b) for b in self.b])
+        self.d = gains.damping
+        self.v_received: Vec3 = ZERO3
+        self.u: Vec3 = ZERO3
+        self.U: Vec3 = ZERO3
+        self._impulse: Vec3 = ZERO3  # ∫F_m dt before this period (N s)
 
     def _on_receive(self, fields_: Fields) -> None:
         v = read_vec3(fields_, "v")
         if v is not None:
             self.v_received = v
 
-    def _force(self, own: ChannelSample, dt_s: float) -> Array:
-        v = self.v_received
-        f_channel = self.b * own.qdot - self.sqrt_2b * v
-        self.u = self.sqrt_2b * own.qdot - v
-        self.U = (self.b * own.q + self._impulse) / self.sqrt_2b
-        self._impulse = self._impulse + f_channel * dt_s
-        # the extra damper b to ground matches the wave impedance at the master: the
-        # returning wave is absorbed instead of echoing between the two ends every round trip
-        return -f_channel - (self.b + self.d) * own.qdot
+    def _force(self, own: ChannelSample, dt_s: float) -> Vec3:
+        force, u, U, impulse = [], [], [], []
+        for b, sqrt_2b, d, q, qdot, v, imp in zip(
+            self.b,
+            self.sqrt_2b,
+            self.d,
+            own.q,
+            own.qdot,
+            self.v_received,
+            self._impulse,
+            strict=True,
+        ):
+            f_channel = b * qdot - sqrt_2b * v
+            u.append(sqrt_2b * qdot - v)
+            U.append((b * q + imp) / sqrt_2b)
+            impulse.append(imp + f_channel * dt_s)
+            # the extra damper b to ground matches the wave impedance at the master: the
+            # returning wave is absorbed instead of echoing between the two ends every round trip
+            force.append(-f_channel - (b + d) * qdot)
+        self.u, self.U, self._impulse = _vec3(u), _vec3(U), _vec3(impulse)
+        return _vec3(force)
 
     def _extra_fields(self) -> dict[str, tuple[float, ...]]:
-        return {"u": tuple(self.u.tolist()), "U": tuple(self.U.tolist())}
+        return {"u": self.u, "U": self.U}
 
 
 class WaveSlave(CouplingLaw):
     """Slave side: decodes ``u_s`` to a tracked velocity command, returns ``v_s``.
 
-    Attributes:
+    Attributes (three floats each):
         q_w: the integrated wave command (m or rad); starts at the slave's first ``q``.
         offset: drift correction added to it; the PD tracks ``q_d = q_w + offset``.
         drift: ``q_d`` minus its drift-free value from the last wave integral (m or rad).
@@ -100,20 +134,19 @@ class WaveSlave(CouplingLaw):
 
     def __init__(self, gains: CouplingGains) -> None:
         super().__init__("slave")
-        self.b = np.array(gains.wave_b)
-        self.sqrt_2b = np.sqrt(2.0 * self.b)
-        self.K_p = np.array(gains.K_p)
-        self.K_v = np.array(gains.K_v)
-        self.d = np.array(gains.damping)
-        self.drift_gain = np.array(gains.drift_gain)
-        self.u_received = np.zeros(3)
-        self.U_received: Array | None = None
-        self.v = np.zeros(3)
-        self.q_w: Array | None = None
-        self.offset = np.zeros(3)
-        self.drift = np.zeros(3)
-        self.reserve_j = np.zeros(3)
-        self._impulse = np.zeros(3)  # ∫F_s dt before this period (N s)
+        self.b = gains.wave_b
+        self.sqrt_2b: Vec3 = _vec3([math.sqrt(2.0 * b) for b in self.b])
+        self._sqrt_2_over_b: Vec3 = _vec3([math.sqrt(2.0 / b) for b in self.b])
+        self.K_p, self.K_v, self.d = gains.K_p, gains.K_v, gains.damping
+        self.drift_gain = gains.drift_gain
+        self.u_received: Vec3 = ZERO3
+        self.U_received: Vec3 | None = None
+        self.v: Vec3 = ZERO3
+        self.q_w: Vec3 | None = None
+        self.offset: Vec3 = ZERO3
+        self.drift: Vec3 = ZERO3
+        self.reserve_j: Vec3 = ZERO3
+        self._impulse: Vec3 = ZERO3  # ∫F_s dt before this period (N s)
 
     def _on_receive(self, fields_: Fields) -> None:
         u, U = read_vec3(fields_, "u"), read_vec3(fields_, "U")
@@ -122,41 +155,52 @@ class WaveSlave(CouplingLaw):
         if U is not None:
             self.U_received = U
 
-    def _pd(self, own: ChannelSample, q_w: Array, u: Array, rate: Array) -> Array:
-        """``F_s`` with the wave relation ``b qdot_w = sqrt(2b) u - F_s`` solved in."""
-        K_v = self.K_v
-        return (
-            K_v * (self.sqrt_2b * u / self.b + rate - own.qdot)
-            + self.K_p * (q_w + self.offset - own.q)
-        ) / (1.0 + K_v / self.b)
-
-    def _force(self, own: ChannelSample, dt_s: float) -> Array:
+    def _force(self, own: ChannelSample, dt_s: float) -> Vec3:
         if self.q_w is None:
-            self.q_w = np.array(own.q, dtype=float)
-        q_w, u = self.q_w, self.u_received
-        rate = np.zeros(3)
-        if self.U_received is not None:
-            wave_free = (self.sqrt_2b * self.U_received - self._impulse) / self.b
-            self.drift = q_w + self.offset - wave_free
-            rate = -self.drift_gain * self.drift
-        f_s = self._pd(own, q_w, u, rate)
-        work = f_s * rate * dt_s  # J the correction would put into the slave side
-        over = work > self.reserve_j
-        if over.any():
-            scale = np.where(over, self.reserve_j / np.where(over, work, 1.0), 1.0)
-            rate = rate * scale
-            f_s = self._pd(own, q_w, u, rate)
-        qdot_w = (self.sqrt_2b * u - f_s) / self.b
-        # the PD's own dissipation refills the reserve: the correction spends only energy the
-        # channel has already absorbed, so the slave side stays passive
-        slip = qdot_w + rate - own.qdot
-        reserve = self.reserve_j - f_s * rate * dt_s + self.K_v * slip * slip * dt_s
-        self.reserve_j = np.clip(reserve, 0.0, RESERVE_CAP_J)
-        self.v = u - np.sqrt(2.0 / self.b) * f_s
-        self.q_w = q_w + qdot_w * dt_s
-        self.offset = self.offset + rate * dt_s
-        self._impulse = self._impulse + f_s * dt_s
-        return f_s - self.d * own.qdot
+            self.q_w = _vec3([float(x) for x in own.q])
+        U_received = self.U_received
+        force, v, q_w_next, offset_next, impulse_next, reserve_next, drift_next = (
+            [] for _ in range(7)
+        )
+        for axis in range(3):
+            b, sqrt_2b, K_p, K_v = self.b[axis], self.sqrt_2b[axis], self.K_p[axis], self.K_v[axis]
+            q, qdot = own.q[axis], own.qdot[axis]
+            q_w, u, offset = self.q_w[axis], self.u_received[axis], self.offset[axis]
+            impulse, reserve, drift = self._impulse[axis], self.reserve_j[axis], self.drift[axis]
+            rate = 0.0
+            if U_received is not None:
+                wave_free = (sqrt_2b * U_received[axis] - impulse) / b
+                drift = q_w + offset - wave_free
+                rate = -self.drift_gain[axis] * drift
+            q_d = q_w + offset
+            f_s = _tracking_force(K_p, K_v, b, sqrt_2b, u, rate, qdot, q_d, q)
+            work = f_s * rate * dt_s  # J the correction would put into the slave side
+            if work > reserve:
+                rate = rate * (reserve / work)
+                f_s = _tracking_force(K_p, K_v, b, sqrt_2b, u, rate, qdot, q_d, q)
+            qdot_w = (sqrt_2b * u - f_s) / b
+            # the PD's own dissipation refills the reserve: the correction spends only energy
+            # the channel has already absorbed, so the slave side stays passive
+            slip = qdot_w + rate - qdot
+            reserve = reserve - f_s * rate * dt_s + K_v * slip * slip * dt_s
+            reserve_next.append(min(max(reserve, 0.0), RESERVE_CAP_J))
+            drift_next.append(drift)
+            v.append(u - self._sqrt_2_over_b[axis] * f_s)
+            q_w_next.append(q_w + qdot_w * dt_s)
+            offset_next.append(offset + rate * dt_s)
+            impulse_next.append(impulse + f_s * dt_s)
+            force.append(f_s - self.d[axis] * qdot)
+        self.reserve_j, self.drift, self.v = (
+            _vec3(reserve_next),
+            _vec3(drift_next),
+            _vec3(v),
+        )
+        self.q_w, self.offset, self._impulse = (
+            _vec3(q_w_next),
+            _vec3(offset_next),
+            _vec3(impulse_next),
+        )
+        return _vec3(force)
 
     def _extra_fields(self) -> dict[str, tuple[float, ...]]:
-        return {"v": tuple(self.v.tolist())}
+        return {"v": self.v}

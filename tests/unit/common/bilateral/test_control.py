@@ -49,7 +49,7 @@ class BilateralPositionLaw(_PaperLawAdapter):
         self.cfg = ControlConfig(law="paper", K_p=_vec(K_p), K_v=_vec(K_v), damping_m=d)
 
     def force(self, own: RobotState, peer: RobotState | None) -> Array:
-        return self._wrench(own, peer).force
+        return np.asarray(self._wrench(own, peer).force)
 
 
 class BilateralAttitudeLaw(_PaperLawAdapter):
@@ -66,7 +66,7 @@ class BilateralAttitudeLaw(_PaperLawAdapter):
         )
 
     def torque(self, own: RobotState, peer: RobotState | None) -> Array:
-        return self._wrench(own, peer).torque
+        return np.asarray(self._wrench(own, peer).torque)
 
 
 Array = NDArray[np.float64]
@@ -146,7 +146,7 @@ def _output(law: object, own: RobotState, peer: RobotState | None) -> Array:
     if isinstance(law, BilateralPositionLaw):
         return law.force(own, peer)
     assert isinstance(law, BilateralAttitudeLaw | AttitudeCoordinationLaw)
-    return law.torque(own, peer)
+    return np.asarray(law.torque(own, peer))
 
 
 @pytest.mark.parametrize("law", _laws(), ids=lambda law: type(law).__name__)

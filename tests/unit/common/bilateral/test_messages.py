@@ -83,11 +83,10 @@ def decoder(**kwargs: Any) -> StateDecoder:
 def assert_same(a: StateMessage, b: StateMessage) -> None:
     for f in dataclasses.fields(StateMessage):
         x, y = getattr(a, f.name), getattr(b, f.name)
-        if isinstance(x, np.ndarray):
-            assert isinstance(y, np.ndarray)
-            assert y.shape == (3,)
-            assert y.dtype == np.float64
-            assert x.tolist() == y.tolist(), f.name  # exact, not approximate
+        if f.name in VECTOR_KEYS:
+            # decoded vectors are tuples of three floats, equal to what was sent
+            assert type(y) is tuple and len(y) == 3 and all(type(e) is float for e in y)
+            assert [float(e) for e in x] == list(y), f.name  # exact, not approximate
         elif f.name == "extra":
             assert dict(x) == dict(y)
         else:
@@ -153,8 +152,8 @@ def test_decoded_message_is_immutable() -> None:
     assert out is not None
     with pytest.raises(dataclasses.FrozenInstanceError):
         out.seq = 3  # type: ignore[misc]
-    with pytest.raises(ValueError, match="read-only"):
-        out.p[0] = 1.0
+    with pytest.raises(TypeError):
+        out.p[0] = 1.0  # type: ignore[index]
     with pytest.raises(TypeError):
         out.extra["u"] = 2.0  # type: ignore[index]
 
@@ -167,7 +166,7 @@ def test_accepts_bytearray_memoryview_and_integer_numbers() -> None:
     # Another implementation may send integral values as msgpack ints.
     out = dec.decode(pack(wire(seq=3, t=1_700_000_000, ts=0, f=[0, 1, -2], x={"k": 3})), NOW)
     assert out is not None
-    assert out.f.tolist() == [0.0, 1.0, -2.0] and out.f.dtype == np.float64
+    assert out.f == (0.0, 1.0, -2.0) and all(type(e) is float for e in out.f)
     assert type(out.t) is float and type(out.ts) is float
     assert out.extra == {"k": 3.0}
     assert dec.accepted == 3
@@ -620,7 +619,7 @@ def test_encode_accepts_array_likes() -> None:
     msg = make_message(p=[0.0, 1.0, 2.0], f=np.array([1, 2, 3]), seq=np.int64(4))
     out = decoder().decode(encode(msg), NOW)
     assert out is not None
-    assert out.p.tolist() == [0.0, 1.0, 2.0] and out.f.tolist() == [1.0, 2.0, 3.0]
+    assert out.p == (0.0, 1.0, 2.0) and out.f == (1.0, 2.0, 3.0)
     assert out.seq == 4
 
 

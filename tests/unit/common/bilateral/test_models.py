@@ -114,7 +114,7 @@ def test_pushing_along_body_z_gives_a_restoring_force_along_minus_z() -> None:
     w = env.force_on_robot(p_pushed, REST_Z, Z3, Z3)
     np.testing.assert_allclose(w.force, [0.0, 0.0, -40.0 * 0.05], atol=1e-12)
     # the paper's f_en (slave on environment) points into the environment, along +z
-    f_en = -w.force
+    f_en = -np.asarray(w.force)
     assert f_en[2] > 0.0
     defl_p, defl_z = env.deflection(p_pushed, REST_Z)
     np.testing.assert_allclose(defl_p, [0.0, 0.0, 0.05], atol=1e-12)
@@ -153,5 +153,5 @@ def test_paper_contact_equilibrium_satisfies_force_reflection() -> None:
     p_eq = REST_P - f_op / np.array(K_sp)
     z_eq = REST_Z - np.array(TAU_OP) / 10.0
     w = env.force_on_robot(p_eq, z_eq, Z3, Z3)
-    np.testing.assert_allclose(-w.force, f_op, atol=1e-12)
-    np.testing.assert_allclose(-w.torque, TAU_OP, atol=1e-12)
+    np.testing.assert_allclose(-np.asarray(w.force), f_op, atol=1e-12)
+    np.testing.assert_allclose(-np.asarray(w.torque), TAU_OP, atol=1e-12)

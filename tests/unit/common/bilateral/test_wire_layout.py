@@ -82,7 +82,7 @@ def test_later_messages_take_the_fixed_layout() -> None:
     second = dec.decode(enc.encode(message(1)), NOW)
     assert second is not None and calls == []
     assert second.seq == 1 and second.mode == "engaged" and second.inc == 77
-    assert second.extra == EXTRA and not second.p.flags.writeable
+    assert second.extra == EXTRA and type(second.p) is tuple  # immutable, like the extra
     np.testing.assert_array_equal(second.f, [-5.0, 5.0, 10.0])
 
 

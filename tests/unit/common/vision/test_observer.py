@@ -176,7 +176,7 @@ def test_prediction_is_exact_whatever_the_step() -> None:
     coarse, fine = make_observer(g, gain=5.0), make_observer(g, gain=5.0)
     coarse.correct(frame)
     fine.correct(frame)
-    e0 = coarse.error.copy()
+    e0 = np.array(coarse.error)
     coarse.predict(V, 0.1)
     for _ in range(100):
         fine.predict(V, 0.001)

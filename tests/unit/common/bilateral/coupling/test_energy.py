@@ -12,7 +12,7 @@ def test_port_energy_splits_input_and_output_and_lags_one_period() -> None:
     port = PortEnergy()
     port.step(np.array([1.0, 1.0, 0.0]), 0.1)  # nothing applied yet
     port.apply(np.array([-2.0, 3.0, 5.0]))  # resists x (input), drives y (output)
-    assert port.e_in.sum() == 0.0  # the work is accounted once the period is over
+    assert sum(port.e_in) == 0.0  # the work is accounted once the period is over
     port.step(np.array([1.0, 2.0, 0.0]), 0.1)
     assert port.e_in == pytest.approx([0.2, 0.0, 0.0])
     assert port.e_out == pytest.approx([0.0, 0.6, 0.0])
@@ -30,7 +30,7 @@ def _fields(e_in: float, e_out: float) -> dict[str, tuple[float, ...]]:
 
 def _own(e_in: float, e_out: float) -> PortEnergy:
     port = PortEnergy()
-    port.e_in[0], port.e_out[0] = e_in, e_out
+    port.e_in, port.e_out = (e_in, 0.0, 0.0), (e_out, 0.0, 0.0)
     return port
 
 
