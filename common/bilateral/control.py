@@ -21,7 +21,7 @@ Inputs are the observer's estimates (camera frame); outputs body-frame force (N)
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,8 +42,7 @@ from zenoh_teleop.common.math.geometry import Array, Floats, sk_vee, so3_exp
 CHANNELS = ("pos", "att")  # message field prefixes: "pos.e_in", "att.u", ...
 
 
-@dataclass(frozen=True)
-class RobotState:
+class RobotState(NamedTuple):
     """One robot as the controllers see it: estimated relative pose and body velocity.
 
     ``p_co`` (m), ``ζ_co`` (rad), ``v`` (m/s), ``ω`` (rad/s): three floats each (tuples on

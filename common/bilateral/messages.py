@@ -226,13 +226,14 @@ class StateEncoder:
             or not (0 <= seq <= MAX_SEQ and 1 <= inc <= MAX_SEQ)
         ):
             return self._encode_checked(msg)
-        numbers: list[float | int] = [seq, inc, msg.t, msg.ts]
-        for name in ("p", "zeta", "vel", "omega", "f", "tau"):
-            numbers += _encode_vector(name, getattr(msg, name))
+        p, zeta, vel, omega, f, tau = msg.p, msg.zeta, msg.vel, msg.omega, msg.f, msg.tau
+        if not len(p) == len(zeta) == len(vel) == len(omega) == len(f) == len(tau) == 3:
+            return self._encode_checked(msg)  # names the vector
+        numbers: list[float | int] = [seq, inc, msg.t, msg.ts, *p, *zeta, *vel, *omega, *f, *tau]
         for (_, n), value in zip(layout.extra, extra.values(), strict=True):
             if n < 0:
                 numbers.append(value)  # type: ignore[arg-type]
-            elif is_list(value) and len(value) == n:  # type: ignore[arg-type]
+            elif (type(value) is tuple or is_list(value)) and len(value) == n:  # type: ignore[arg-type]
                 numbers += value  # type: ignore[arg-type]
             else:
                 return self._encode_checked(msg)  # another shape under the same names

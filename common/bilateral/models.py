@@ -18,7 +18,7 @@ by ``δ`` along its body axes changes its ``p_co`` by ``-δ``, so the spring ter
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,8 +26,7 @@ from zenoh_teleop.common.config import EnvironmentConfig, OperatorConfig, Scenar
 from zenoh_teleop.common.math.geometry import Array, Floats
 
 
-@dataclass(frozen=True)
-class Wrench:
+class Wrench(NamedTuple):
     """Force (N) and torque (N m), body frame: three floats each (tuples on the tick's path;
     any 3-sequence is read)."""
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from itertools import chain
 
 import msgpack
@@ -118,10 +119,16 @@ class WireLayout:
 
     def pack(self, numbers: Sequence[float | int]) -> bytes:
         """The message bytes of these numbers (raises ``struct.error`` on a wrong type)."""
-        consts = self.consts
-        return self.packer.pack(
-            *chain.from_iterable(zip(consts, numbers, strict=False)), consts[-1]
-        )
+        if len(numbers) != len(self.consts) - 1:
+            raise struct.error(f"{len(numbers)} numbers for a layout of {len(self.consts) - 1}")
+        args = list(self._interleaved)
+        args[1::2] = numbers
+        return self.packer.pack(*args)
+
+    @cached_property
+    def _interleaved(self) -> tuple[bytes | None, ...]:
+        """The packer's arguments with the numbers left out: ``c0, _, c1, _, ..., c_n``."""
+        return tuple(chain.from_iterable((c, None) for c in self.consts))[:-1]
 
     def unpack(self, data: bytes | bytearray | memoryview) -> tuple[float | int, ...] | None:
         """The numbers of ``data`` if it is a message of this layout, else None."""

@@ -391,9 +391,10 @@ class QuadrotorWorld(BulletWorld):
             raise RuntimeError("QuadrotorWorld is closed")
         forces = self._joint_forces
         fx, fy, _ = self._force_b
-        for _ in range(n):
+        read = self._q  # the joint positions read since the last step, if any
+        for k in range(n):
             if self._rotate_force:
-                psi = self._yaw_state()[0]
+                psi = read[3] if k == 0 and read is not None else self._yaw_state()[0]
                 c, s = math.cos(psi), math.sin(psi)
                 forces[0] = c * fx - s * fy
                 forces[1] = -s * fx - c * fy

@@ -21,7 +21,7 @@ and control rates, so the paper's gain keeps its meaning and the update is stabl
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,8 +31,7 @@ from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 Vec3 = tuple[float, float, float]
 
 
-@dataclass(frozen=True)
-class ObserverEstimate:
+class ObserverEstimate(NamedTuple):
     """What the observer tells the controller, all in the camera frame.
 
     ``p_co`` (m) and ``zeta_co`` (rad) describe ``ḡ_co``; ``v`` (m/s) and ``omega`` (rad/s)

@@ -32,6 +32,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -48,8 +49,7 @@ class CouplingConfigError(ConfigError):
     """A coupling gain, side or law name is out of its allowed range."""
 
 
-@dataclass(frozen=True)
-class ChannelSample:
+class ChannelSample(NamedTuple):
     """One robot's channel: coordinate ``q`` (m or rad) and velocity ``qdot`` (m/s or rad/s),
     three floats each (any 3-sequence is read; the laws build tuples)."""
 
@@ -149,6 +149,11 @@ def check_side(side: str) -> str:
 def read_vec3(fields_: Fields, name: str) -> Vec3 | None:
     """Field ``name`` as three floats, or None if it is missing or not 3 finite numbers."""
     value = fields_.get(name)
+    if type(value) is tuple and len(value) == 3:  # what a decoder hands over
+        x, y, z = value
+        if type(x) is float and type(y) is float and type(z) is float:
+            finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+            return value if finite else None  # type: ignore[return-value]
     if not isinstance(value, tuple | list) or len(value) != 3:
         return None
     try:
@@ -185,9 +190,8 @@ class CouplingLaw(ABC):
 
     def outgoing(self) -> dict[str, tuple[float, ...]]:
         """Extra fields for this side's next message (bare names; the caller prefixes them)."""
-        out = self.energy.fields()
-        out.update(self._extra_fields())
-        return out
+        energy = self.energy
+        return {"e_in": energy.e_in, "e_out": energy.e_out, **self._extra_fields()}
 
     def receive(self, fields_: Fields, peer: ChannelSample, sent_at_s: float) -> None:
         """Take a peer message: its sample, its extra fields (prefix stripped), its send time (s).
