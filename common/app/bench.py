@@ -32,7 +32,10 @@ def _percentiles_us(samples_s: list[float]) -> dict[str, float]:
 
 
 def bench_physics_only(seconds: float) -> dict[str, Any]:
-    """Two quadrotor worlds stepped with a constant wrench: the floor of the sim's cost."""
+    """Two quadrotor worlds stepped with a constant wrench: the floor of the sim's cost.
+
+    ``speed_x_realtime`` from the wall clock, ``cpu_speed_x_realtime`` from this process's
+    CPU time (what one core spent, whatever else the machine ran meanwhile)."""
     from zenoh_teleop.common.sim.quadrotor import QuadrotorSpec, QuadrotorWorld
 
     scenario = load_scenario("paper-contact")
@@ -44,35 +47,74 @@ def bench_physics_only(seconds: float) -> dict[str, Any]:
     substeps = round(scenario.run.physics_hz / scenario.run.control_hz)
     n = round(seconds * scenario.run.control_hz)
     zero = np.zeros(3)
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     for _ in range(n):
         for w in worlds:
             w.apply_body_wrench(zero, zero)
             w.step(substeps)
             w.relative_pose()
             w.body_velocity()
-    wall = time.perf_counter() - started
+    wall, cpu = time.perf_counter() - started, time.process_time() - cpu_started
     for w in worlds:
         w.close()
-    return {"speed_x_realtime": seconds / wall, "wall_s": wall}
+    return {
+        "speed_x_realtime": seconds / wall,
+        "cpu_speed_x_realtime": seconds / max(cpu, 1e-9),
+        "wall_s": wall,
+    }
 
 
-def bench_sim(seconds: float) -> dict[str, Any]:
-    """Simulated-time speed of paper-contact with everything in the loop."""
+def _sim_run(seconds: float) -> dict[str, Any]:
+    """One uninstrumented simulated-time run of paper-contact (wall and CPU speed)."""
     scenario = load_scenario("paper-contact", duration_s=seconds)
-    baseline = bench_physics_only(seconds)
     with tempfile.TemporaryDirectory() as tmp:
         tick_times: list[float] = []
+        cpu_started = time.process_time()
         result = run_lockstep(scenario, Path(tmp), build_role, tick_times=tick_times)
-    speed = result.speed_x_realtime
+        cpu = time.process_time() - cpu_started
+    return {
+        "speed_x_realtime": result.speed_x_realtime,
+        "cpu_speed_x_realtime": result.sim_time_s / max(cpu, 1e-9),
+        "sim_time_s": result.sim_time_s,
+        "tick_times": tick_times,
+    }
+
+
+def bench_sim(seconds: float, repeats: int = 3) -> dict[str, Any]:
+    """Simulated-time speed of paper-contact with everything in the loop, against the
+    physics alone, measured ``repeats`` times each, interleaved (medians reported).
+
+    ``ratio_to_physics_only`` is the median of the per-repeat ratios of CPU-time speeds:
+    on a shared machine the wall clock also counts the time other processes took the core.
+    """
+    runs, floors = [], []
+    for _ in range(repeats):
+        floors.append(bench_physics_only(seconds))
+        runs.append(_sim_run(seconds))
+    ratios = [
+        r["cpu_speed_x_realtime"] / f["cpu_speed_x_realtime"]
+        for r, f in zip(runs, floors, strict=True)
+    ]
+    wall_ratios = [
+        r["speed_x_realtime"] / f["speed_x_realtime"] for r, f in zip(runs, floors, strict=True)
+    ]
+    scenario = load_scenario("paper-contact", duration_s=seconds)
     stages = tick_stages(load_scenario("paper-contact", duration_s=min(seconds, 10.0)))
+
+    def median_of(rows: list[dict[str, Any]], key: str) -> float:
+        return float(np.median([r[key] for r in rows]))
+
     return {
         "scenario": scenario.name,
-        "sim_seconds": result.sim_time_s,
-        "speed_x_realtime": speed,
-        "physics_only_speed_x_realtime": baseline["speed_x_realtime"],
-        "ratio_to_physics_only": speed / baseline["speed_x_realtime"],
-        "tick_pair": _percentiles_us(tick_times),
+        "sim_seconds": runs[0]["sim_time_s"],
+        "repeats": repeats,
+        "speed_x_realtime": median_of(runs, "speed_x_realtime"),
+        "cpu_speed_x_realtime": median_of(runs, "cpu_speed_x_realtime"),
+        "physics_only_speed_x_realtime": median_of(floors, "speed_x_realtime"),
+        "physics_only_cpu_speed_x_realtime": median_of(floors, "cpu_speed_x_realtime"),
+        "ratio_to_physics_only": float(np.median(ratios)),
+        "wall_ratio_to_physics_only": float(np.median(wall_ratios)),
+        "tick_pair": _percentiles_us([t for r in runs for t in r["tick_times"]]),
         "tick_stages": stages,
         "control_hz": scenario.run.control_hz,
         "physics_hz": scenario.run.physics_hz,

@@ -160,7 +160,17 @@ def _left_jacobian_inv(w: Array) -> Array:
 
 
 def se3_exp(xi: Floats) -> Array:
-    """Pose ``exp(hat6(ξ))`` of a twist ``ξ = [v; ω]`` integrated for unit time.
+    """Pose ``exp(hat6(ξ))`` of a twist ``ξ = [v; ω]`` integrated for unit time (4x4)."""
+    return rt_matrix(se3_exp_rt(xi))
+
+
+# A rigid motion on floats, for the control tick: rotation rows and translation (m)
+RotationRows = Sequence[Sequence[float]]
+RigidMotion = tuple[RotationRows, tuple[float, float, float]]
+
+
+def se3_exp_rt(xi: Floats) -> RigidMotion:
+    """:func:`se3_exp` as rotation rows and translation.
 
     The translation is ``V v`` with the left Jacobian
     ``V = I + b ŵ + c ŵ² = (1 - c θ²) I + b ŵ + c w wᵀ``.
@@ -172,11 +182,44 @@ def se3_exp(xi: Floats) -> Array:
     rows = _rotation_rows(x, y, z, a, b)
     d = 1.0 - c * theta2
     wv = c * (x * v0 + y * v1 + z * v2)
-    rows[0].append(d * v0 + b * (y * v2 - z * v1) + wv * x)
-    rows[1].append(d * v1 + b * (z * v0 - x * v2) + wv * y)
-    rows[2].append(d * v2 + b * (x * v1 - y * v0) + wv * z)
-    rows.append([0.0, 0.0, 0.0, 1.0])
-    return np.array(rows)
+    p = (
+        d * v0 + b * (y * v2 - z * v1) + wv * x,
+        d * v1 + b * (z * v0 - x * v2) + wv * y,
+        d * v2 + b * (x * v1 - y * v0) + wv * z,
+    )
+    return rows, p
+
+
+def compose_rt(first: RigidMotion, second: RigidMotion) -> RigidMotion:
+    """``first ∘ second`` (the product of the 4x4 matrices, ``g1 @ g2``) on floats."""
+    ((a00, a01, a02), (a10, a11, a12), (a20, a21, a22)), (pa0, pa1, pa2) = first
+    ((b00, b01, b02), (b10, b11, b12), (b20, b21, b22)), (pb0, pb1, pb2) = second
+    rows = (
+        (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21,
+         a00 * b02 + a01 * b12 + a02 * b22),
+        (a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21,
+         a10 * b02 + a11 * b12 + a12 * b22),
+        (a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21,
+         a20 * b02 + a21 * b12 + a22 * b22),
+    )  # fmt: skip
+    p = (
+        a00 * pb0 + a01 * pb1 + a02 * pb2 + pa0,
+        a10 * pb0 + a11 * pb1 + a12 * pb2 + pa1,
+        a20 * pb0 + a21 * pb1 + a22 * pb2 + pa2,
+    )
+    return rows, p
+
+
+def rt_matrix(motion: RigidMotion) -> Array:
+    """The 4x4 homogeneous matrix of a rigid motion given as rows and translation."""
+    rows, (p0, p1, p2) = motion
+    return np.array([[*rows[0], p0], [*rows[1], p1], [*rows[2], p2], [0.0, 0.0, 0.0, 1.0]])
+
+
+def rt_of(g: Array) -> RigidMotion:
+    """Rotation rows and translation of a 4x4 pose."""
+    (r00, r01, r02, p0), (r10, r11, r12, p1), (r20, r21, r22, p2), _ = np.asarray(g).tolist()
+    return ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)), (p0, p1, p2)
 
 
 def se3_log(g: Array) -> Array:

@@ -86,9 +86,14 @@ class PinholeCamera:
         dproj[:, 1, 2] = -self.fy * pc[:, 1] * inv_z * inv_z
         A = dproj @ R  # (n, 2, 3): derivative w.r.t. translation error
         # derivative w.r.t. rotation error r: A @ (-hat(p_o)) = cross(p_o, A_row) per row
-        po = points_o[:, None, :]  # (n, 1, 3)
-        B = np.cross(po, A)  # row a: a @ -hat(p) == cross(p, a)
-        return np.concatenate([A, B], axis=2).reshape(2 * n, 6)
+        J = np.empty((n, 2, 6))
+        J[:, :, :3] = A
+        px, py, pz = (points_o[:, k : k + 1] for k in range(3))  # (n, 1) each
+        ax, ay, az = A[:, :, 0], A[:, :, 1], A[:, :, 2]  # (n, 2) each
+        J[:, :, 3] = py * az - pz * ay  # row a: a @ -hat(p) == cross(p, a)
+        J[:, :, 4] = pz * ax - px * az
+        J[:, :, 5] = px * ay - py * ax
+        return J.reshape(2 * n, 6)
 
     def with_calibration_error(
         self, focal_rel: float, principal_px: tuple[float, float] = (0.0, 0.0)

@@ -25,7 +25,18 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zenoh_teleop.common.math.geometry import Array, Floats, inverse, se3_exp, so3_log, so3_log_rows
+from zenoh_teleop.common.math.geometry import (
+    Array,
+    Floats,
+    RigidMotion,
+    compose_rt,
+    inverse,
+    rt_matrix,
+    rt_of,
+    se3_exp_rt,
+    so3_log,
+    so3_log_rows,
+)
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 
 Vec3 = tuple[float, float, float]
@@ -34,12 +45,11 @@ Vec3 = tuple[float, float, float]
 class ObserverEstimate(NamedTuple):
     """What the observer tells the controller, all in the camera frame.
 
-    ``p_co`` (m) and ``zeta_co`` (rad) describe ``ḡ_co``; ``v`` (m/s) and ``omega`` (rad/s)
-    are the camera body velocity recovered from the estimate's rate (eqs. 18-19, 53); three
-    floats each.
+    ``p_co`` (m) and ``zeta_co`` (rad) describe ``ḡ_co`` (the observer's ``g_co``); ``v``
+    (m/s) and ``omega`` (rad/s) are the camera body velocity recovered from the estimate's
+    rate (eqs. 18-19, 53); three floats each.
     """
 
-    g_co: Array
     p_co: Vec3
     zeta_co: Vec3
     v: Vec3
@@ -61,7 +71,7 @@ class VisualMotionObserver:
         self.points_o = np.asarray(target_points_o, dtype=float)
         self.gain = np.asarray(gain, dtype=float).reshape(6)
         self.min_points = int(min_points)
-        self.g_co = np.array(g_co_initial, dtype=float)
+        self.g_co = np.array(g_co_initial, dtype=float)  # also sets the float form below
         # remaining estimation error e_e (six floats), predicted between frames
         self.error: list[float] = [0.0] * 6
         self.frames = 0
@@ -97,6 +107,19 @@ class VisualMotionObserver:
         self.last_frame_ok = True
         return True
 
+    @property
+    def g_co(self) -> Array:
+        """``ḡ_co`` (4x4, read-only copy semantics: assign a new pose to change it)."""
+        if self._g_co is None:
+            self._g_co = rt_matrix(self._motion)
+            self._g_co.flags.writeable = False
+        return self._g_co
+
+    @g_co.setter
+    def g_co(self, g: Array) -> None:
+        self._motion: RigidMotion = rt_of(g)  # the estimate on floats, for the tick
+        self._g_co: Array | None = None
+
     def predict(self, V_wc: Floats, dt_s: float) -> None:
         """Advance the estimate by ``dt_s`` with the camera body velocity ``V_wc = [v; ω]``
         (six floats, m/s and rad/s)."""
@@ -107,8 +130,9 @@ class VisualMotionObserver:
         correction = [(1.0 - k) * e for k, e in zip(self._decay, error, strict=True)]
         self._correction_velocity = [g * e for g, e in zip(self._gain, error, strict=True)]
         self.error = [k * e for k, e in zip(self._decay, error, strict=True)]
-        motion = se3_exp([-x * dt_s for x in V_wc])
-        self.g_co = motion @ self.g_co @ se3_exp(correction)
+        motion = se3_exp_rt([-x * dt_s for x in V_wc])
+        self._motion = compose_rt(compose_rt(motion, self._motion), se3_exp_rt(correction))
+        self._g_co = None
 
     def estimate(self, V_wc: Floats) -> ObserverEstimate:
         """Current estimate, with the camera velocity recovered from ``dḡ_co/dt``.
@@ -116,19 +140,17 @@ class VisualMotionObserver:
         ``V̄^b_co = -Ad(ḡ⁻¹) V_wc + K_e e``; the camera velocity that explains it is
         ``-Ad(ḡ) V̄^b_co = V_wc - Ad(ḡ) K_e e`` (eq. 53 rewritten with the exact rate).
         """
-        row0, row1, row2, _ = self.g_co.tolist()
+        (row0, row1, row2), (p0, p1, p2) = self._motion
         c = self._correction_velocity
         # Ad(ḡ) [c_v; c_ω] = [R c_v + p × R c_ω; R c_ω]
         w0 = row0[0] * c[3] + row0[1] * c[4] + row0[2] * c[5]
         w1 = row1[0] * c[3] + row1[1] * c[4] + row1[2] * c[5]
         w2 = row2[0] * c[3] + row2[1] * c[4] + row2[2] * c[5]
-        p0, p1, p2 = row0[3], row1[3], row2[3]
         l0 = row0[0] * c[0] + row0[1] * c[1] + row0[2] * c[2] + (p1 * w2 - p2 * w1)
         l1 = row1[0] * c[0] + row1[1] * c[1] + row1[2] * c[2] + (p2 * w0 - p0 * w2)
         l2 = row2[0] * c[0] + row2[1] * c[1] + row2[2] * c[2] + (p0 * w1 - p1 * w0)
         V = V_wc
         return ObserverEstimate(
-            g_co=self.g_co,
             p_co=(p0, p1, p2),
             zeta_co=so3_log_rows(row0, row1, row2),
             v=(V[0] - l0, V[1] - l1, V[2] - l2),
