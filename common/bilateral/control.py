@@ -193,6 +193,10 @@ class BilateralController:
                 out[key] = value
         return out
 
+    def energy_columns(self) -> dict[str, float]:
+        """:meth:`port_energy_j` as telemetry columns ``energy_pos``, ``energy_att``."""
+        return {f"energy_{channel}": law.energy.net_total_j for channel, law in self.laws.items()}
+
     def port_energy_j(self) -> dict[str, float]:
         """Net energy (J, summed over axes) that entered the channel at this port, per channel."""
         return {channel: law.energy.net_total_j for channel, law in self.laws.items()}

@@ -291,7 +291,7 @@ class CouplingEndpoint:
             "peer_delay_s": self.incoming_delay_s(),
             "mode": self.supervisor.mode,
             "alpha": self.supervisor.alpha,
-            **{f"energy_{ch}": e for ch, e in self.controller.port_energy_j().items()},
+            **self.controller.energy_columns(),
             "limited": int(self.limited),
             "rebase": 0.0 if self.rebase is None else self.rebase.remaining(self._wall()),
         }

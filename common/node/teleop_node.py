@@ -25,7 +25,7 @@ from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
 from zenoh_teleop.common.bilateral.messages import Role, peer_of
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import Scenario
-from zenoh_teleop.common.math.geometry import Array, pose_from_rotvec, so3_log
+from zenoh_teleop.common.math.geometry import Array, pose_from_rotvec, so3_log, so3_log_rows
 from zenoh_teleop.common.node.base import (
     CameraSnapshot,
     EndpointNode,
@@ -212,13 +212,14 @@ class TeleopNode(EndpointNode):
         )
 
     def _row(self, t: float, g_true: Array, own: RobotState) -> dict[str, object]:
+        row0, row1, row2, _ = g_true.tolist()
         return {
             "t": t,
             "wall": self._wall(),
             "p_co": [float(x) for x in own.p_co],
             "zeta_co": [float(x) for x in own.zeta_co],
-            "p_co_true": g_true[:3, 3].tolist(),
-            "zeta_co_true": so3_log(g_true[:3, :3]).tolist(),
+            "p_co_true": [row0[3], row1[3], row2[3]],
+            "zeta_co_true": list(so3_log_rows(row0, row1, row2)),
             "f_ext": [float(x) for x in self.last_external.force],
             "tau_ext": [float(x) for x in self.last_external.torque],
             "n_features": self._feature_count,

@@ -33,9 +33,7 @@ class AnalyticFeatureSource:
 
     def capture(self, g_co_true: Array, t_s: float) -> FeatureFrame:
         """Features of the visible points at time ``t_s``."""
-        visible = self.true_camera.in_view(g_co_true, self.points_o)
-        ids = np.flatnonzero(visible)
-        pixels = self.true_camera.project(g_co_true, self.points_o[ids])
+        ids, pixels = self.true_camera.visible(g_co_true, self.points_o)
         if self.noise_px > 0.0 and ids.size:
             pixels = pixels + self._rng.normal(0.0, self.noise_px, size=pixels.shape)
         return FeatureFrame(ids=ids, pixels=pixels, t_s=t_s)

@@ -49,9 +49,24 @@ class PinholeCamera:
 
     def project(self, g_co: Array, points_o: Array) -> Array:
         """Pixel coordinates (n, 2) of object-frame points (n, 3) seen through ``g_co``."""
-        pc = self.points_in_camera(g_co, points_o)
+        return self._pixels(self.points_in_camera(g_co, points_o))
+
+    def _pixels(self, pc: Array) -> Array:
+        """Pinhole projection (n, 2) of camera-frame points (n, 3)."""
         z = pc[:, 2]
-        return np.column_stack([self.fx * pc[:, 0] / z + self.cx, self.fy * pc[:, 1] / z + self.cy])
+        uv = np.empty((pc.shape[0], 2))
+        uv[:, 0] = self.fx * pc[:, 0] / z + self.cx
+        uv[:, 1] = self.fy * pc[:, 1] / z + self.cy
+        return uv
+
+    def visible(
+        self, g_co: Array, points_o: Array, min_depth_m: float = 0.05
+    ) -> tuple[NDArray[np.intp], Array]:
+        """Indices of the points in front of the camera and inside the image (as
+        :meth:`in_view`), and their pixel coordinates (as :meth:`project`)."""
+        pc = self.points_in_camera(g_co, points_o)
+        ids = np.flatnonzero(self._in_image(pc, min_depth_m))
+        return ids, self._pixels(pc[ids])
 
     def features(self, g_co: Array, points_o: Array) -> Array:
         """Feature vector (2n,) of paper A, in pixels."""
@@ -59,7 +74,9 @@ class PinholeCamera:
 
     def in_view(self, g_co: Array, points_o: Array, min_depth_m: float = 0.05) -> NDArray[np.bool_]:
         """Boolean mask (n,) of points in front of the camera and inside the image."""
-        pc = self.points_in_camera(g_co, points_o)
+        return self._in_image(self.points_in_camera(g_co, points_o), min_depth_m)
+
+    def _in_image(self, pc: Array, min_depth_m: float) -> NDArray[np.bool_]:
         z = pc[:, 2]
         ok = z > min_depth_m
         safe_z = np.where(ok, z, 1.0)
