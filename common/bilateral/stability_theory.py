@@ -32,6 +32,7 @@ the round trip.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -221,6 +222,7 @@ def growth_rate(model: AxisModel) -> float:
     return predict(model, count=2).growth_per_s
 
 
+@functools.lru_cache(maxsize=256)
 def critical_damping(model: AxisModel, d_max: float = 1e3) -> float:
     """Smallest equal local damping ``d_m = d_s = D`` (on top of none) making the axis stable.
 
