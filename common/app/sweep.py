@@ -104,9 +104,11 @@ TAIL_COLUMNS: tuple[str, ...] = ("wall_s", "point_id")  # point_id last: a cut l
 #: Where a point ran: a runner may return it under this key (not a CSV column; sweep.json).
 RAN_ON = "ran_on"
 
-#: The bench's default grid: 4 x 10 points like the issue's "4 laws x 10 delays" target, on
-#: keys that exist today (the delay-robust ``control.law`` is not in the config yet).
-BENCH_GRID: tuple[str, ...] = ("control.damping_m=0,2,5,10", "link.m2s_delay_s=0:0.9:0.1")
+#: The bench's default grid: the four coupling laws x 10 master-to-slave delays.
+BENCH_GRID: tuple[str, ...] = (
+    "control.law=paper,damping,wave,popc",
+    "link.m2s_delay_s=0:0.9:0.1",
+)
 
 
 class PointExecutor(cf.Executor):
@@ -910,7 +912,7 @@ def bench_sweep(
 
     Returns ``points``, ``wall_s``, ``workers``, ``sim_s`` (simulated seconds reached, summed
     over points) and ``sim_s_per_wall_s``. The issue's target: a 4 x 10 sweep of 30 s
-    points in under 120 s on 2 cores.
+    points in at most 90 s on 2 workers.
     """
     import tempfile
 

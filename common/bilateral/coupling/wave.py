@@ -43,6 +43,7 @@ variable delay or loss; use ``popc`` on such links.
 from __future__ import annotations
 
 import math
+from itertools import repeat
 
 from zenoh_teleop.common.bilateral.coupling.base import (
     ZERO3,
@@ -62,20 +63,59 @@ def _vec3(values: list[float]) -> Vec3:
     return (x, y, z)
 
 
+def _master_axis(
+    b: float, sqrt_2b: float, d: float, q: float, qdot: float, v: float, impulse: float, dt_s: float
+) -> tuple[float, float, float, float]:
+    """One axis of the master: ``(F_own, u_m, U_m, ∫F_m dt after the period)``."""
+    f_channel = b * qdot - sqrt_2b * v  # F_m = b qdot_m - sqrt(2b) v_m
+    u = sqrt_2b * qdot - v
+    U = (b * q + impulse) / sqrt_2b
+    # the extra damper b to ground matches the wave impedance at the master: the returning
+    # wave is absorbed instead of echoing between the two ends every round trip
+    return -f_channel - (b + d) * qdot, u, U, impulse + f_channel * dt_s
+
+
 def _tracking_force(
-    K_p: float,
-    K_v: float,
-    b: float,
-    sqrt_2b: float,
-    u: float,
-    rate: float,
-    qdot: float,
-    q_d: float,
-    q: float,
-) -> float:
+    K_p: float, K_v: float, b: float, sqrt_2b: float, u: float, rate: float, qdot: float,
+    q_d: float, q: float,
+) -> float:  # fmt: skip
     """One axis of the slave's PD ``F_s = K_v (qdot_d - qdot) + K_p (q_d - q)`` with the wave
     relation ``b qdot_w = sqrt(2b) u - F_s`` solved in (``qdot_d = qdot_w + rate``)."""
     return (K_v * (sqrt_2b * u / b + rate - qdot) + K_p * (q_d - q)) / (1.0 + K_v / b)
+
+
+def _slave_axis(
+    b: float, sqrt_2b: float, K_p: float, K_v: float, d: float, drift_gain: float,
+    q: float, qdot: float, q_w: float, u: float, U: float | None, offset: float,
+    impulse: float, reserve: float, drift: float, dt_s: float,
+) -> tuple[float, float, float, float, float, float, float]:  # fmt: skip
+    """One axis of the slave over a period: ``(F_own, v_s, q_w, offset, ∫F_s dt, reserve,
+    drift)`` after it, from the newest ``u`` (and ``U``, None before one arrived)."""
+    rate = 0.0
+    if U is not None:
+        wave_free = (sqrt_2b * U - impulse) / b
+        drift = q_w + offset - wave_free
+        rate = -drift_gain * drift
+    q_d = q_w + offset
+    f_s = _tracking_force(K_p, K_v, b, sqrt_2b, u, rate, qdot, q_d, q)
+    work = f_s * rate * dt_s  # J the correction would put into the slave side
+    if work > reserve:
+        rate = rate * (reserve / work)
+        f_s = _tracking_force(K_p, K_v, b, sqrt_2b, u, rate, qdot, q_d, q)
+    qdot_w = (sqrt_2b * u - f_s) / b
+    # the PD's own dissipation refills the reserve: the correction spends only energy the
+    # channel has already absorbed, so the slave side stays passive
+    slip = qdot_w + rate - qdot
+    reserve = reserve - f_s * rate * dt_s + K_v * slip * slip * dt_s
+    return (
+        f_s - d * qdot,
+        u - math.sqrt(2.0 / b) * f_s,
+        q_w + qdot_w * dt_s,
+        offset + rate * dt_s,
+        impulse + f_s * dt_s,
+        min(max(reserve, 0.0), RESERVE_CAP_J),
+        drift,
+    )
 
 
 class WaveMaster(CouplingLaw):
@@ -97,26 +137,13 @@ class WaveMaster(CouplingLaw):
             self.v_received = v
 
     def _force(self, own: ChannelSample, dt_s: float) -> Vec3:
-        force, u, U, impulse = [], [], [], []
-        for b, sqrt_2b, d, q, qdot, v, imp in zip(
-            self.b,
-            self.sqrt_2b,
-            self.d,
-            own.q,
-            own.qdot,
-            self.v_received,
-            self._impulse,
-            strict=True,
-        ):
-            f_channel = b * qdot - sqrt_2b * v
-            u.append(sqrt_2b * qdot - v)
-            U.append((b * q + imp) / sqrt_2b)
-            impulse.append(imp + f_channel * dt_s)
-            # the extra damper b to ground matches the wave impedance at the master: the
-            # returning wave is absorbed instead of echoing between the two ends every round trip
-            force.append(-f_channel - (b + d) * qdot)
-        self.u, self.U, self._impulse = _vec3(u), _vec3(U), _vec3(impulse)
-        return _vec3(force)
+        axes = map(
+            _master_axis,
+            self.b, self.sqrt_2b, self.d, own.q, own.qdot, self.v_received, self._impulse,
+            repeat(dt_s),
+        )  # fmt: skip
+        force, self.u, self.U, self._impulse = zip(*axes, strict=True)  # type: ignore[assignment]
+        return force  # type: ignore[return-value]
 
     def _extra_fields(self) -> dict[str, tuple[float, ...]]:
         return {"u": self.u, "U": self.U}
@@ -136,7 +163,6 @@ class WaveSlave(CouplingLaw):
         super().__init__("slave")
         self.b = gains.wave_b
         self.sqrt_2b: Vec3 = _vec3([math.sqrt(2.0 * b) for b in self.b])
-        self._sqrt_2_over_b: Vec3 = _vec3([math.sqrt(2.0 / b) for b in self.b])
         self.K_p, self.K_v, self.d = gains.K_p, gains.K_v, gains.damping
         self.drift_gain = gains.drift_gain
         self.u_received: Vec3 = ZERO3
@@ -158,49 +184,17 @@ class WaveSlave(CouplingLaw):
     def _force(self, own: ChannelSample, dt_s: float) -> Vec3:
         if self.q_w is None:
             self.q_w = _vec3([float(x) for x in own.q])
-        U_received = self.U_received
-        force, v, q_w_next, offset_next, impulse_next, reserve_next, drift_next = (
-            [] for _ in range(7)
-        )
-        for axis in range(3):
-            b, sqrt_2b, K_p, K_v = self.b[axis], self.sqrt_2b[axis], self.K_p[axis], self.K_v[axis]
-            q, qdot = own.q[axis], own.qdot[axis]
-            q_w, u, offset = self.q_w[axis], self.u_received[axis], self.offset[axis]
-            impulse, reserve, drift = self._impulse[axis], self.reserve_j[axis], self.drift[axis]
-            rate = 0.0
-            if U_received is not None:
-                wave_free = (sqrt_2b * U_received[axis] - impulse) / b
-                drift = q_w + offset - wave_free
-                rate = -self.drift_gain[axis] * drift
-            q_d = q_w + offset
-            f_s = _tracking_force(K_p, K_v, b, sqrt_2b, u, rate, qdot, q_d, q)
-            work = f_s * rate * dt_s  # J the correction would put into the slave side
-            if work > reserve:
-                rate = rate * (reserve / work)
-                f_s = _tracking_force(K_p, K_v, b, sqrt_2b, u, rate, qdot, q_d, q)
-            qdot_w = (sqrt_2b * u - f_s) / b
-            # the PD's own dissipation refills the reserve: the correction spends only energy
-            # the channel has already absorbed, so the slave side stays passive
-            slip = qdot_w + rate - qdot
-            reserve = reserve - f_s * rate * dt_s + K_v * slip * slip * dt_s
-            reserve_next.append(min(max(reserve, 0.0), RESERVE_CAP_J))
-            drift_next.append(drift)
-            v.append(u - self._sqrt_2_over_b[axis] * f_s)
-            q_w_next.append(q_w + qdot_w * dt_s)
-            offset_next.append(offset + rate * dt_s)
-            impulse_next.append(impulse + f_s * dt_s)
-            force.append(f_s - self.d[axis] * qdot)
-        self.reserve_j, self.drift, self.v = (
-            _vec3(reserve_next),
-            _vec3(drift_next),
-            _vec3(v),
-        )
-        self.q_w, self.offset, self._impulse = (
-            _vec3(q_w_next),
-            _vec3(offset_next),
-            _vec3(impulse_next),
-        )
-        return _vec3(force)
+        U = self.U_received if self.U_received is not None else (None, None, None)
+        axes = map(
+            _slave_axis,
+            self.b, self.sqrt_2b, self.K_p, self.K_v, self.d, self.drift_gain,
+            own.q, own.qdot, self.q_w, self.u_received, U, self.offset, self._impulse,
+            self.reserve_j, self.drift, repeat(dt_s),
+        )  # fmt: skip
+        (force, self.v, self.q_w, self.offset, self._impulse, self.reserve_j, self.drift) = zip(
+            *axes, strict=True
+        )  # type: ignore[assignment]
+        return force  # type: ignore[return-value]
 
     def _extra_fields(self) -> dict[str, tuple[float, ...]]:
         return {"v": self.v}
