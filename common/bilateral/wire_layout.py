@@ -121,7 +121,7 @@ class WireLayout:
         """The message bytes of these numbers (raises ``struct.error`` on a wrong type)."""
         if len(numbers) != len(self.consts) - 1:
             raise struct.error(f"{len(numbers)} numbers for a layout of {len(self.consts) - 1}")
-        args = list(self._interleaved)
+        args: list[object] = list(self._interleaved)
         args[1::2] = numbers
         return self.packer.pack(*args)
 

@@ -71,7 +71,8 @@ class VisualMotionObserver:
         self.points_o = np.asarray(target_points_o, dtype=float)
         self.gain = np.asarray(gain, dtype=float).reshape(6)
         self.min_points = int(min_points)
-        self.g_co = np.array(g_co_initial, dtype=float)  # also sets the float form below
+        self._motion: RigidMotion = rt_of(np.asarray(g_co_initial, dtype=float))  # ḡ_co
+        self._g_co: Array | None = None  # its 4x4 matrix, built when asked for
         # remaining estimation error e_e (six floats), predicted between frames
         self.error: list[float] = [0.0] * 6
         self.frames = 0
@@ -110,15 +111,16 @@ class VisualMotionObserver:
     @property
     def g_co(self) -> Array:
         """``ḡ_co`` (4x4, read-only copy semantics: assign a new pose to change it)."""
-        if self._g_co is None:
-            self._g_co = rt_matrix(self._motion)
-            self._g_co.flags.writeable = False
-        return self._g_co
+        g = self._g_co
+        if g is None:
+            g = self._g_co = rt_matrix(self._motion)
+            g.flags.writeable = False
+        return g
 
     @g_co.setter
     def g_co(self, g: Array) -> None:
-        self._motion: RigidMotion = rt_of(g)  # the estimate on floats, for the tick
-        self._g_co: Array | None = None
+        self._motion = rt_of(g)
+        self._g_co = None
 
     def predict(self, V_wc: Floats, dt_s: float) -> None:
         """Advance the estimate by ``dt_s`` with the camera body velocity ``V_wc = [v; ω]``

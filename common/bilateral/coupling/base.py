@@ -153,7 +153,7 @@ def read_vec3(fields_: Fields, name: str) -> Vec3 | None:
         x, y, z = value
         if type(x) is float and type(y) is float and type(z) is float:
             finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
-            return value if finite else None  # type: ignore[return-value]
+            return (x, y, z) if finite else None
     if not isinstance(value, tuple | list) or len(value) != 3:
         return None
     try:

@@ -142,8 +142,8 @@ class WaveMaster(CouplingLaw):
             self.b, self.sqrt_2b, self.d, own.q, own.qdot, self.v_received, self._impulse,
             repeat(dt_s),
         )  # fmt: skip
-        force, self.u, self.U, self._impulse = zip(*axes, strict=True)  # type: ignore[assignment]
-        return force  # type: ignore[return-value]
+        force, self.u, self.U, self._impulse = zip(*axes, strict=True)
+        return force
 
     def _extra_fields(self) -> dict[str, tuple[float, ...]]:
         return {"u": self.u, "U": self.U}
@@ -193,8 +193,8 @@ class WaveSlave(CouplingLaw):
         )  # fmt: skip
         (force, self.v, self.q_w, self.offset, self._impulse, self.reserve_j, self.drift) = zip(
             *axes, strict=True
-        )  # type: ignore[assignment]
-        return force  # type: ignore[return-value]
+        )
+        return force
 
     def _extra_fields(self) -> dict[str, tuple[float, ...]]:
         return {"v": self.v}
