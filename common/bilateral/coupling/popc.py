@@ -43,6 +43,7 @@ order of magnitude below the P+d bound) makes it settle.
 from __future__ import annotations
 
 import math
+from itertools import repeat
 
 from zenoh_teleop.common.bilateral.coupling.base import (
     ZERO3,
@@ -83,30 +84,38 @@ class PassivityControlledLaw(CouplingLaw):
         self._force_prev: Vec3 = ZERO3
 
     def _force(self, own: ChannelSample, dt_s: float) -> Vec3:
-        peer, e, share = self.peer, self.energy, self.share
-        applied, budgets, reductions = [], [], []
-        for axis in range(3):
-            q, qdot = own.q[axis], own.qdot[axis]
-            force = -self.d[axis] * qdot
-            if peer is not None:
-                force = (
-                    force
-                    - self.K_v[axis] * (qdot - peer.qdot[axis])
-                    - self.K_p[axis] * (q - peer.q[axis])
-                )
-            gain = dt_s / self.mass[axis]  # velocity change per N over one period (m/s per N)
-            v0 = qdot
-            if self._qdot_prev is not None:
-                v0 = qdot + ((qdot - self._qdot_prev[axis]) - self._force_prev[axis] * gain)
-            budget = (1.0 - share) * e.e_in[axis] + share * self.peer_e_in[axis] - e.e_out[axis]
-            out = passive_clip(force, v0, budget, gain, dt_s)
-            applied.append(out)
-            budgets.append(budget)
-            reductions.append(force - out)
-        self.budget_j = (budgets[0], budgets[1], budgets[2])
-        self.reduction = (reductions[0], reductions[1], reductions[2])
-        if any(r != 0.0 for r in reductions):
+        peer, e = self.peer, self.energy
+        axes = map(
+            _pc_axis,
+            self.K_p, self.K_v, self.d, self.mass, own.q, own.qdot,
+            peer.q if peer is not None else _NO_PEER, peer.qdot if peer is not None else _NO_PEER,
+            self._qdot_prev if self._qdot_prev is not None else _NO_PEER, self._force_prev,
+            e.e_in, e.e_out, self.peer_e_in, repeat(self.share), repeat(dt_s),
+        )  # fmt: skip
+        applied, self.budget_j, self.reduction = zip(*axes, strict=True)
+        if any(r != 0.0 for r in self.reduction):
             self.pc_active_steps += 1
         self._qdot_prev = (float(own.qdot[0]), float(own.qdot[1]), float(own.qdot[2]))
-        self._force_prev = (applied[0], applied[1], applied[2])
-        return self._force_prev
+        self._force_prev = applied
+        return applied
+
+
+_NO_PEER = (None, None, None)
+
+
+def _pc_axis(
+    K_p: float, K_v: float, d: float, mass: float, q: float, qdot: float,
+    q_peer: float | None, qdot_peer: float | None, qdot_prev: float | None, force_prev: float,
+    e_in: float, e_out: float, peer_e_in: float, share: float, dt_s: float,
+) -> tuple[float, float, float]:  # fmt: skip
+    """One axis: the PD force, clipped to the port's budget ``W``; ``(applied, W, reduction)``."""
+    force = -d * qdot
+    if q_peer is not None and qdot_peer is not None:
+        force = force - K_v * (qdot - qdot_peer) - K_p * (q - q_peer)
+    gain = dt_s / mass  # velocity change per N over one period (m/s per N)
+    v0 = qdot
+    if qdot_prev is not None:  # plus what everything else did to the robot last period
+        v0 = qdot + ((qdot - qdot_prev) - force_prev * gain)
+    budget = (1.0 - share) * e_in + share * peer_e_in - e_out
+    applied = passive_clip(force, v0, budget, gain, dt_s)
+    return applied, budget, force - applied
