@@ -141,13 +141,18 @@ class WireLayout:
 
     def extra_values(self, numbers: Sequence[float]) -> dict[str, float | tuple[float, ...]]:
         """The extra fields of a message's numbers (as :meth:`unpack` returns them)."""
-        out: dict[str, float | tuple[float, ...]] = {}
+        return {
+            key: numbers[start] if stop is None else tuple(numbers[start:stop])
+            for key, start, stop in self._extra_spans
+        }
+
+    @cached_property
+    def _extra_spans(self) -> tuple[tuple[str, int, int | None], ...]:
+        """Each extra field's place among the numbers: (name, index, None) for a number,
+        (name, start, stop) for a list."""
+        spans: list[tuple[str, int, int | None]] = []
         i = N_HEAD + N_VECTORS
         for key, n in self.extra:
-            if n < 0:
-                out[key] = numbers[i]
-                i += 1
-            else:
-                out[key] = tuple(numbers[i : i + n])
-                i += n
-        return out
+            spans.append((key, i, None) if n < 0 else (key, i, i + n))
+            i += 1 if n < 0 else n
+        return tuple(spans)
