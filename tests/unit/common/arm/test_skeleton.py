@@ -1,9 +1,12 @@
 """Tests for common.arm.skeleton: segment distances, proximities, repulsion, DLS, paper B's case.
 
-Segment distances are checked against a brute-force reference: a dense grid over the two
-segment parameters (s, t) in [0, 1]^2, refined by scipy's bounded L-BFGS-B from the best grid
-point (the squared distance is a convex quadratic in (s, t), so the refinement reaches the
-global minimum). Coordinates in m within +-2 m; tolerances absolute, in m.
+Segment distances are checked against two independent references, the better of which counts:
+a dense grid over the two segment parameters (s, t) in [0, 1]^2 refined by scipy's bounded
+L-BFGS-B from the best grid point, and the closed form of the squared distance, a convex
+quadratic in (s, t), whose minimum over the square is its unconstrained minimum if that lies
+inside, else the best of the four edges' clamped 1-D minima (the optimizer stalls in the narrow
+valley of nearly parallel crossing segments, micrometres above the minimum). Coordinates in m
+within +-2 m; tolerances absolute, in m.
 """
 
 from __future__ import annotations
@@ -97,7 +100,34 @@ def brute_force_distance(p0: Array, p1: Array, q0: Array, q1: Array) -> float:
         bounds=[(0.0, 1.0), (0.0, 1.0)],
         options={"ftol": 1e-16, "gtol": 1e-13, "maxiter": 500},
     )
-    return math.sqrt(max(0.0, min(float(sq_grid[i, j]), float(res.fun))))
+    numerical = min(float(sq_grid[i, j]), float(res.fun))
+    return math.sqrt(max(0.0, min(numerical, _box_minimum(r, d1, d2))))
+
+
+def _box_minimum(r: Array, d1: Array, d2: Array) -> float:
+    """min over (s, t) in [0, 1]^2 of |r + s d1 - t d2|^2, in closed form."""
+
+    def sq(s: float, t: float) -> float:
+        e = r + s * d1 - t * d2
+        return float(e @ e)
+
+    def clamp(num: float, den: float) -> float:
+        return min(1.0, max(0.0, num / den)) if den > 0.0 else 0.0
+
+    a, b, c = float(d1 @ d1), float(d1 @ d2), float(d2 @ d2)
+    e1, e2 = float(r @ d1), float(r @ d2)
+    candidates = [
+        sq(0.0, clamp(e2, c)),  # s = 0
+        sq(1.0, clamp(e2 + b, c)),  # s = 1
+        sq(clamp(-e1, a), 0.0),  # t = 0
+        sq(clamp(b - e1, a), 1.0),  # t = 1
+    ]
+    det = a * c - b * b
+    if det > 1e-300:  # the unconstrained minimum: a s - b t = -e1, b s - c t = -e2
+        s, t = (b * e2 - c * e1) / det, (a * e2 - b * e1) / det
+        if 0.0 <= s <= 1.0 and 0.0 <= t <= 1.0:
+            candidates.append(sq(s, t))
+    return min(candidates)
 
 
 def on_segment_residual(x: Array, a: Array, b: Array) -> float:
@@ -115,7 +145,7 @@ def on_segment_residual(x: Array, a: Array, b: Array) -> float:
 def test_segment_distance_matches_brute_force(pair: tuple[Array, Array, Array, Array]) -> None:
     _, _, d = segment_closest_points(*pair)
     ref = brute_force_distance(*pair)
-    assert d <= ref + 1e-12  # never worse than the numerical optimum
+    assert d <= ref + 1e-12  # never worse than the references' optimum
     assert abs(d - ref) <= DIST_TOL_M
 
 
