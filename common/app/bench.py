@@ -11,8 +11,10 @@ tick's time goes (:mod:`.bench_tick`, from a second, instrumented run).
 
 from __future__ import annotations
 
+import struct
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +24,7 @@ from zenoh_teleop.common.app.bench_tick import tick_stages
 from zenoh_teleop.common.app.launcher import teleop_command
 from zenoh_teleop.common.app.roles import build_role
 from zenoh_teleop.common.config import load_scenario
-from zenoh_teleop.common.math.stats import median_p99_dict
+from zenoh_teleop.common.math.stats import median_p99, median_p99_dict
 from zenoh_teleop.common.node.teleop_node import initial_pose, target_points
 from zenoh_teleop.common.runtime.lockstep import run_lockstep
 
@@ -116,80 +118,119 @@ def _wait_count(counter: list[Any], n: int, timeout_s: float) -> None:
         time.sleep(0.01)
 
 
+@dataclass
+class _Stream:
+    """Per-message times (s) of one bench_transport stream: the whole latency, the sender's
+    work up to put's return and the receiver's work inside its callback."""
+
+    latency: list[float] = field(default_factory=list)
+    send: list[float] = field(default_factory=list)
+    receive: list[float] = field(default_factory=list)
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "latency": _percentiles_us(self.latency),
+            "send": _percentiles_us(self.send),
+            "receive": _percentiles_us(self.receive),
+        }
+
+
+_SEND_TIME = struct.Struct("<d")  # the bare stream's payload starts with its send time (s)
+
+
 def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
     """One-way latency of the node state path vs a bare Zenoh put of the same bytes.
 
-    Two sessions in this process on loopback; the project path is build + encode + put +
-    receive + decode/validate; the bare path puts the same number of bytes with the same QoS
-    (REAL_TIME, DROP, express) and only receives them. Latencies use the monotonic clock.
-    Both streams share the session pair, in alternating blocks, so they see the same load.
+    Two sessions in this process on loopback. Both streams are declared alike (REAL_TIME,
+    DROP, express; the mailboxes' subscriber) and sent in alternating blocks of 50 at
+    ``rate_hz``, so they see the same load. A latency runs from the monotonic time taken
+    first thing in the send to the one taken once the receiver holds the sent time. Project:
+    a StateMessage built from the prepared vectors and coupling fields, encoded, put,
+    received, decoded and validated. Bare: the send time packed into as many prepared bytes,
+    put, received, unpacked. ``stages_us`` splits each into the sender's work until put
+    returns, the receiver's work in its callback, and Zenoh's hand-over between them.
     """
-    from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder
+    from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
     from zenoh_teleop.common.transport.net import (
         NetConfig,
         declare_state_publisher,
+        declare_state_subscriber,
         free_tcp_port,
         open_session,
         wait_matched,
     )
 
     encode = StateEncoder().encode  # as a node does: one encoder, its layouts compiled once
+    decode = StateDecoder(sid="bench", role="master").decode
+    # what the node's state estimate hands the message; seq and the times are set per message
+    fields = {
+        k: v for k, v in _fields(_state_message(0, 0.0)).items() if k not in ("seq", "t", "ts")
+    }
+    size = len(encode(_state_message(0, 0.0)))
+    bare_payload = bytearray(size)
+    clock = time.monotonic
+    project, bare = _Stream(), _Stream()
+
+    def on_project(sample: Any) -> None:
+        entered = clock()
+        msg = decode(sample.payload.to_bytes(), time.time())
+        if msg is not None:
+            now = clock()
+            project.latency.append(now - msg.t)
+            project.receive.append(now - entered)
+
+    def on_bare(sample: Any) -> None:
+        entered = clock()
+        (sent,) = _SEND_TIME.unpack_from(sample.payload.to_bytes())
+        now = clock()
+        bare.latency.append(now - sent)
+        bare.receive.append(now - entered)
 
     port = free_tcp_port()
     a = open_session(NetConfig(listen=(f"tcp/127.0.0.1:{port}",)))
     b = open_session(NetConfig(connect=(f"tcp/127.0.0.1:{port}",)))
-    project: list[float] = []
-    bare: list[float] = []
-    decoder = StateDecoder(sid="bench", role="master")
-
-    def on_project(sample: Any) -> None:
-        msg = decoder.decode(sample.payload.to_bytes(), time.time())
-        if msg is not None:
-            project.append(time.monotonic() - msg.t)
-
-    def on_bare(sample: Any) -> None:
-        data = sample.payload.to_bytes()
-        sent = float(np.frombuffer(data[:8], dtype=np.float64)[0])
-        bare.append(time.monotonic() - sent)
-
     subs = [
-        b.declare_subscriber("bench/project", on_project),
-        b.declare_subscriber("bench/bare", on_bare),
+        declare_state_subscriber(b, "bench/project", on_project),
+        declare_state_subscriber(b, "bench/bare", on_bare),
     ]
     pub_project = declare_state_publisher(a, "bench/project")
-    pub_bare = declare_state_publisher(a, "bench/bare")  # same QoS: isolate our code's cost
+    pub_bare = declare_state_publisher(a, "bench/bare")
     wait_matched(pub_project, 10.0)
     wait_matched(pub_bare, 10.0)
-    size = len(encode(_state_message(0, 0.0)))
-    filler = bytes(size - 8)
 
     def send(k: int) -> None:
-        # alternate blocks of 50 messages, so the two paths never compete for the same tick;
         # the message's t carries the monotonic send time (the decoder only rejects the future)
+        started = clock()
         if (k // 50) % 2 == 0:
-            pub_project.put(encode(_state_message(k, time.monotonic())))
+            msg = StateMessage(**fields, seq=k, t=started, ts=k * 0.002)
+            pub_project.put(encode(msg))
+            project.send.append(clock() - started)
         else:
-            pub_bare.put(np.float64(time.monotonic()).tobytes() + filler)
+            _SEND_TIME.pack_into(bare_payload, 0, started)
+            pub_bare.put(bytes(bare_payload))
+            bare.send.append(clock() - started)
 
     _paced(2 * n, rate_hz, send)
-    _wait_count(project, n, 5.0)
-    _wait_count(bare, n, 5.0)
+    _wait_count(project.latency, n, 5.0)
+    _wait_count(bare.latency, n, 5.0)
     for sub in subs:
         sub.undeclare()
     b.close()
     a.close()
-    p_us, b_us = np.asarray(project) * 1e6, np.asarray(bare) * 1e6
+    p_med, p_p99 = median_p99(project.latency, 1e6)
+    b_med, b_p99 = median_p99(bare.latency, 1e6)
     return {
         "messages": n,
         "bytes": size,
-        "project_median_us": float(np.median(p_us)),
-        "project_p99_us": float(np.percentile(p_us, 99)),
-        "bare_median_us": float(np.median(b_us)),
-        "bare_p99_us": float(np.percentile(b_us, 99)),
-        "overhead_median_us": float(np.median(p_us) - np.median(b_us)),
-        "ratio_median": float(np.median(p_us) / np.median(b_us)),
-        "project_received": len(project),
-        "bare_received": len(bare),
+        "project_median_us": p_med,
+        "project_p99_us": p_p99,
+        "bare_median_us": b_med,
+        "bare_p99_us": b_p99,
+        "overhead_median_us": p_med - b_med,
+        "ratio_median": p_med / b_med,
+        "project_received": len(project.latency),
+        "bare_received": len(bare.latency),
+        "stages_us": {"project": project.stats(), "bare": bare.stats()},
     }
 
 

@@ -24,8 +24,10 @@ listener is already up; otherwise it returns after ~0.5 s and keeps retrying in 
 (a ``client`` instead fails at open). Either way the first ``put`` may still go nowhere: wait for
 :func:`wait_matched` or the peer's liveliness token (:class:`LivelinessWatch`) first.
 
-Threads: a subscriber's callback runs on a Zenoh-owned Python thread (one per subscriber). The
-callbacks here only append under a short lock; they never block and never undeclare anything.
+Threads: a subscriber's callback runs on a Zenoh-owned Python thread (one per subscriber),
+except behind :func:`declare_state_subscriber` (the mailboxes), whose callback runs on the Zenoh
+thread that received the sample. The callbacks here only append under a short lock; they never
+block and never undeclare anything.
 
 Units: seconds for every duration in this module's API; Zenoh's config takes milliseconds.
 """
@@ -309,6 +311,20 @@ def declare_state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher
     )
 
 
+def declare_state_subscriber(
+    session: zenoh.Session, key: str, callback: Callable[[zenoh.Sample], None]
+) -> zenoh.Subscriber[None]:
+    """Subscriber for a control stream: ``callback(sample)`` runs on the Zenoh thread that
+    received the sample, not on a Python thread of the subscriber's own.
+
+    That saves one thread wake-up per sample and its tail: put->callback p99 ~0.45 ms against
+    0.66-1.8 ms with zenoh-python's default hand-off, same median (500 Hz, loopback, 2 busy
+    cores). The callback must be short and must not block: Zenoh's receive thread waits for it
+    (and for the GIL it needs). Keep the subscriber referenced, undeclare it from a loop.
+    """
+    return session.declare_subscriber(key, zenoh.handlers.Callback(callback, indirect=False))
+
+
 def wait_matched(publisher: zenoh.Publisher, timeout_s: float) -> bool:
     """Wait until ``publisher`` has a matching subscriber; False on timeout (s)."""
     matched = threading.Event()
@@ -432,12 +448,16 @@ class LivelinessWatch:
         self.close()
 
 
+_PUT = zenoh.SampleKind.PUT
+
+
 class Mailbox:
     """Hands samples from a subscriber callback to a control loop without blocking the callback.
 
     Holds at most ``maxlen`` samples; when full, the oldest is dropped (a control loop wants the
     newest state) and counted in ``dropped_overflow``. Receive times come from ``clock`` (s,
-    monotonic by default), taken first thing in the callback.
+    monotonic by default), taken first thing in the callback, which runs on Zenoh's receive
+    thread (:func:`declare_state_subscriber`).
     """
 
     def __init__(
@@ -455,11 +475,11 @@ class Mailbox:
         self.received = 0
         self.dropped_overflow = 0
         self._closed = False
-        self._subscriber = session.declare_subscriber(key, self._on_sample)
+        self._subscriber = declare_state_subscriber(session, key, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         received_at = self._clock()
-        if sample.kind != zenoh.SampleKind.PUT:
+        if sample.kind != _PUT:
             return
         payload = sample.payload.to_bytes()
         with self._lock:
