@@ -11,8 +11,10 @@ tick's time goes (:mod:`.bench_tick`, from a second, instrumented run).
 
 from __future__ import annotations
 
+import collections
 import struct
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -112,30 +114,54 @@ def _paced(n: int, rate_hz: float, send: Any) -> None:
         loop.wait()
 
 
-def _wait_count(counter: list[Any], n: int, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while len(counter) < n and time.monotonic() < deadline:
-        time.sleep(0.01)
-
-
 @dataclass
 class _Stream:
-    """Per-message times (s) of one bench_transport stream: the whole latency, the sender's
-    work up to put's return and the receiver's work inside its callback."""
+    """Per-message times (s) of one bench_transport stream: the whole latency and its parts,
+    the sender's work until put returns, Zenoh's hand-over until the loop holds the payload,
+    and the loop's work on it (decode and validate, or unpack)."""
 
     latency: list[float] = field(default_factory=list)
     send: list[float] = field(default_factory=list)
+    zenoh: list[float] = field(default_factory=list)
     receive: list[float] = field(default_factory=list)
 
+    def add(self, started: float, put: float, held: float, sent: float, done: float) -> None:
+        """One message: send started, put returned, loop held the payload, the time the
+        payload carries, loop done with it (s). A late one (sent before ``started``) is
+        counted in the latency only."""
+        self.latency.append(done - sent)
+        if sent == started:
+            self.send.append(put - started)
+            self.zenoh.append(held - put)
+            self.receive.append(done - held)
+
     def stats(self) -> dict[str, Any]:
-        return {
-            "latency": _percentiles_us(self.latency),
-            "send": _percentiles_us(self.send),
-            "receive": _percentiles_us(self.receive),
-        }
+        parts = ("latency", "send", "zenoh", "receive")
+        return {name: _percentiles_us(getattr(self, name)) for name in parts}
+
+
+class _Inbox:
+    """A subscriber callback's payloads for the loop thread, as a node's mailbox hands them
+    to its tick, with a wake-up for a loop that waits for the next one."""
+
+    def __init__(self) -> None:
+        self._payloads: collections.deque[bytes] = collections.deque()
+        self._arrived = threading.Event()
+
+    def on_sample(self, sample: Any) -> None:
+        self._payloads.append(sample.payload.to_bytes())
+        self._arrived.set()
+
+    def take(self, timeout_s: float) -> list[bytes]:
+        """Every waiting payload, oldest first, after waiting up to ``timeout_s`` (s) for one."""
+        if not self._payloads:
+            self._arrived.wait(timeout_s)
+        self._arrived.clear()
+        return [self._payloads.popleft() for _ in range(len(self._payloads))]
 
 
 _SEND_TIME = struct.Struct("<d")  # the bare stream's payload starts with its send time (s)
+_ARRIVAL_TIMEOUT_S = 0.02  # a DROP publisher may lose a put; the loop then goes on
 
 
 def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
@@ -143,12 +169,12 @@ def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
 
     Two sessions in this process on loopback. Both streams are declared alike (REAL_TIME,
     DROP, express; the mailboxes' subscriber) and sent in alternating blocks of 50 at
-    ``rate_hz``, so they see the same load. A latency runs from the monotonic time taken
-    first thing in the send to the one taken once the receiver holds the sent time. Project:
-    a StateMessage built from the prepared vectors and coupling fields, encoded, put,
-    received, decoded and validated. Bare: the send time packed into as many prepared bytes,
-    put, received, unpacked. ``stages_us`` splits each into the sender's work until put
-    returns, the receiver's work in its callback, and Zenoh's hand-over between them.
+    ``rate_hz``, so they see the same load. The loop thread sends, then waits for the
+    payload and works on it, as a node's tick works on what its mailbox collected. A latency
+    runs from the monotonic time taken first thing in the send to the one taken once the loop
+    holds the sent time. Project: a StateMessage built from the prepared vectors and coupling
+    fields, encoded, put, received, decoded and validated. Bare: the send time packed into as
+    many prepared bytes, put, received, unpacked. ``stages_us`` splits the latency.
     """
     from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
     from zenoh_teleop.common.transport.net import (
@@ -163,56 +189,48 @@ def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
     encode = StateEncoder().encode  # as a node does: one encoder, its layouts compiled once
     decode = StateDecoder(sid="bench", role="master").decode
     # what the node's state estimate hands the message; seq and the times are set per message
-    fields = {
-        k: v for k, v in _fields(_state_message(0, 0.0)).items() if k not in ("seq", "t", "ts")
-    }
+    excluded = ("seq", "t", "ts")
+    fields = {k: v for k, v in _fields(_state_message(0, 0.0)).items() if k not in excluded}
     size = len(encode(_state_message(0, 0.0)))
     bare_payload = bytearray(size)
     clock = time.monotonic
     project, bare = _Stream(), _Stream()
-
-    def on_project(sample: Any) -> None:
-        entered = clock()
-        msg = decode(sample.payload.to_bytes(), time.time())
-        if msg is not None:
-            now = clock()
-            project.latency.append(now - msg.t)
-            project.receive.append(now - entered)
-
-    def on_bare(sample: Any) -> None:
-        entered = clock()
-        (sent,) = _SEND_TIME.unpack_from(sample.payload.to_bytes())
-        now = clock()
-        bare.latency.append(now - sent)
-        bare.receive.append(now - entered)
+    project_in, bare_in = _Inbox(), _Inbox()
 
     port = free_tcp_port()
     a = open_session(NetConfig(listen=(f"tcp/127.0.0.1:{port}",)))
     b = open_session(NetConfig(connect=(f"tcp/127.0.0.1:{port}",)))
     subs = [
-        declare_state_subscriber(b, "bench/project", on_project),
-        declare_state_subscriber(b, "bench/bare", on_bare),
+        declare_state_subscriber(b, "bench/project", project_in.on_sample),
+        declare_state_subscriber(b, "bench/bare", bare_in.on_sample),
     ]
     pub_project = declare_state_publisher(a, "bench/project")
     pub_bare = declare_state_publisher(a, "bench/bare")
     wait_matched(pub_project, 10.0)
     wait_matched(pub_bare, 10.0)
 
-    def send(k: int) -> None:
+    def send_project(k: int) -> None:
         # the message's t carries the monotonic send time (the decoder only rejects the future)
         started = clock()
-        if (k // 50) % 2 == 0:
-            msg = StateMessage(**fields, seq=k, t=started, ts=k * 0.002)
-            pub_project.put(encode(msg))
-            project.send.append(clock() - started)
-        else:
-            _SEND_TIME.pack_into(bare_payload, 0, started)
-            pub_bare.put(bytes(bare_payload))
-            bare.send.append(clock() - started)
+        pub_project.put(encode(StateMessage(**fields, seq=k, t=started, ts=k * 0.002)))
+        put = clock()
+        for data in project_in.take(_ARRIVAL_TIMEOUT_S):
+            held = clock()
+            msg = decode(data, time.time())
+            if msg is not None:
+                project.add(started, put, held, msg.t, clock())
 
-    _paced(2 * n, rate_hz, send)
-    _wait_count(project.latency, n, 5.0)
-    _wait_count(bare.latency, n, 5.0)
+    def send_bare(k: int) -> None:
+        started = clock()
+        _SEND_TIME.pack_into(bare_payload, 0, started)
+        pub_bare.put(bytes(bare_payload))
+        put = clock()
+        for data in bare_in.take(_ARRIVAL_TIMEOUT_S):
+            held = clock()
+            (sent,) = _SEND_TIME.unpack_from(data)
+            bare.add(started, put, held, sent, clock())
+
+    _paced(2 * n, rate_hz, lambda k: (send_project if (k // 50) % 2 == 0 else send_bare)(k))
     for sub in subs:
         sub.undeclare()
     b.close()

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from collections.abc import Iterator
 
@@ -227,3 +228,51 @@ def test_frozen_peer_is_declared_dead_after_one_lease(port: int) -> None:
         child.kill()
         child.wait(timeout=10)
         listener.close()
+
+
+def test_mailbox_closes_promptly_while_samples_keep_arriving(
+    pair: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    """The mailbox's callback runs on Zenoh's receive thread (it waits for the GIL there):
+    undeclaring it while states stream in must neither hang nor raise."""
+    listener, connector = pair
+    key = state_key(SID, "master")
+    publisher = declare_state_publisher(connector, key)
+    mailbox = Mailbox(listener, key)
+    assert wait_matched(publisher, timeout_s=10.0)
+    streaming = threading.Event()
+    streaming.set()
+
+    def stream() -> None:
+        while streaming.is_set():
+            publisher.put(bytes(432))
+            time.sleep(0.0005)
+
+    sender = threading.Thread(target=stream)
+    sender.start()
+    try:
+        assert wait_until(lambda: mailbox.received >= 100, 10.0)
+        started = time.monotonic()
+        mailbox.close()
+        assert time.monotonic() - started < 2.0
+        assert len(mailbox.drain()) >= 1
+    finally:
+        streaming.clear()
+        sender.join()
+        publisher.undeclare()
+
+
+def test_transport_bench_times_both_streams_in_the_same_stages() -> None:
+    from zenoh_teleop.common.app.bench import bench_transport
+
+    report = bench_transport(n=100)
+    assert report["project_received"] >= 90 and report["bare_received"] >= 90
+    assert report["bytes"] > 8
+    for path in ("project", "bare"):
+        stages = report["stages_us"][path]
+        assert set(stages) == {"latency", "send", "zenoh", "receive"}
+        for stage in ("send", "zenoh", "receive"):
+            assert 0.0 < stages[stage]["median_us"] <= stages["latency"]["p99_us"]
+    assert report["overhead_median_us"] == pytest.approx(
+        report["project_median_us"] - report["bare_median_us"]
+    )

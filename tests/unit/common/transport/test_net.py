@@ -7,6 +7,7 @@ import json
 import re
 import socket
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -275,3 +276,33 @@ def test_free_tcp_port_is_bindable_on_loopback() -> None:
     assert 1024 <= port <= 65535
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", port))
+
+
+# --- subscriber declaration ---------------------------------------------------------------------
+
+
+class _RecordingSession:
+    """Stands in for a zenoh.Session: keeps what declare_subscriber was given."""
+
+    def __init__(self) -> None:
+        self.declared: list[tuple[str, object]] = []
+
+    def declare_subscriber(self, key: str, handler: object) -> str:
+        self.declared.append((key, handler))
+        return "subscriber"
+
+
+def test_state_subscriber_calls_back_on_zenohs_receive_thread() -> None:
+    import zenoh
+
+    session = _RecordingSession()
+    seen: list[object] = []
+    fake: Any = session
+    sub = net.declare_state_subscriber(fake, "teleop/s/master/state", seen.append)
+    assert sub == "subscriber"
+    ((key, handler),) = session.declared
+    assert key == "teleop/s/master/state"
+    assert isinstance(handler, zenoh.handlers.Callback)
+    assert handler.indirect is False  # no hand-off to a Python thread of the subscriber's own
+    handler("sample")
+    assert seen == ["sample"]
