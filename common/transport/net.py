@@ -24,10 +24,8 @@ listener is already up; otherwise it returns after ~0.5 s and keeps retrying in 
 (a ``client`` instead fails at open). Either way the first ``put`` may still go nowhere: wait for
 :func:`wait_matched` or the peer's liveliness token (:class:`LivelinessWatch`) first.
 
-Threads: a subscriber's callback runs on a Zenoh-owned Python thread (one per subscriber),
-except behind :func:`declare_state_subscriber` (the mailboxes), whose callback runs on the Zenoh
-thread that received the sample. The callbacks here only append under a short lock; they never
-block and never undeclare anything.
+Threads: a subscriber's callback runs on a Zenoh-owned Python thread (one per subscriber). The
+callbacks here only append under a short lock; they never block and never undeclare anything.
 
 Units: seconds for every duration in this module's API; Zenoh's config takes milliseconds.
 """
@@ -314,15 +312,16 @@ def declare_state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher
 def declare_state_subscriber(
     session: zenoh.Session, key: str, callback: Callable[[zenoh.Sample], None]
 ) -> zenoh.Subscriber[None]:
-    """Subscriber for a control stream: ``callback(sample)`` runs on the Zenoh thread that
-    received the sample, not on a Python thread of the subscriber's own.
+    """Subscriber for a control stream: ``callback(sample)`` runs on a Python thread of the
+    subscriber's own, which zenoh-python hands each sample to.
 
-    That saves one thread wake-up per sample and its tail: put->callback p99 ~0.45 ms against
-    0.66-1.8 ms with zenoh-python's default hand-off, same median (500 Hz, loopback, 2 busy
-    cores). The callback must be short and must not block: Zenoh's receive thread waits for it
-    (and for the GIL it needs). Keep the subscriber referenced, undeclare it from a loop.
+    Calling back on Zenoh's receive thread instead (``handlers.Callback(indirect=False)``)
+    saves that hand-off in one process but, with the publisher in another process as in a
+    run, it made the receiving 500 Hz loop's tick slower (median 250 against 163 us in three
+    of six paired runs, the p99 worse in four, 2 busy cores). Keep the subscriber referenced
+    and undeclare it from a loop.
     """
-    return session.declare_subscriber(key, zenoh.handlers.Callback(callback, indirect=False))
+    return session.declare_subscriber(key, callback)
 
 
 def wait_matched(publisher: zenoh.Publisher, timeout_s: float) -> bool:
@@ -456,8 +455,7 @@ class Mailbox:
 
     Holds at most ``maxlen`` samples; when full, the oldest is dropped (a control loop wants the
     newest state) and counted in ``dropped_overflow``. Receive times come from ``clock`` (s,
-    monotonic by default), taken first thing in the callback, which runs on Zenoh's receive
-    thread (:func:`declare_state_subscriber`).
+    monotonic by default), taken first thing in the callback (:func:`declare_state_subscriber`).
     """
 
     def __init__(

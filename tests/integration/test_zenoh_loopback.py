@@ -233,8 +233,7 @@ def test_frozen_peer_is_declared_dead_after_one_lease(port: int) -> None:
 def test_mailbox_closes_promptly_while_samples_keep_arriving(
     pair: tuple[zenoh.Session, zenoh.Session],
 ) -> None:
-    """The mailbox's callback runs on Zenoh's receive thread (it waits for the GIL there):
-    undeclaring it while states stream in must neither hang nor raise."""
+    """Undeclaring a mailbox while states stream in neither hangs nor raises."""
     listener, connector = pair
     key = state_key(SID, "master")
     publisher = declare_state_publisher(connector, key)

@@ -292,9 +292,7 @@ class _RecordingSession:
         return "subscriber"
 
 
-def test_state_subscriber_calls_back_on_zenohs_receive_thread() -> None:
-    import zenoh
-
+def test_state_subscriber_hands_the_callback_to_zenoh_as_is() -> None:
     session = _RecordingSession()
     seen: list[object] = []
     fake: Any = session
@@ -302,7 +300,4 @@ def test_state_subscriber_calls_back_on_zenohs_receive_thread() -> None:
     assert sub == "subscriber"
     ((key, handler),) = session.declared
     assert key == "teleop/s/master/state"
-    assert isinstance(handler, zenoh.handlers.Callback)
-    assert handler.indirect is False  # no hand-off to a Python thread of the subscriber's own
-    handler("sample")
-    assert seen == ["sample"]
+    assert handler == seen.append  # zenoh-python's own hand-off to a subscriber thread
