@@ -49,9 +49,24 @@ class PinholeCamera:
 
     def project(self, g_co: Array, points_o: Array) -> Array:
         """Pixel coordinates (n, 2) of object-frame points (n, 3) seen through ``g_co``."""
-        pc = self.points_in_camera(g_co, points_o)
+        return self._pixels(self.points_in_camera(g_co, points_o))
+
+    def _pixels(self, pc: Array) -> Array:
+        """Pinhole projection (n, 2) of camera-frame points (n, 3)."""
         z = pc[:, 2]
-        return np.column_stack([self.fx * pc[:, 0] / z + self.cx, self.fy * pc[:, 1] / z + self.cy])
+        uv = np.empty((pc.shape[0], 2))
+        uv[:, 0] = self.fx * pc[:, 0] / z + self.cx
+        uv[:, 1] = self.fy * pc[:, 1] / z + self.cy
+        return uv
+
+    def visible(
+        self, g_co: Array, points_o: Array, min_depth_m: float = 0.05
+    ) -> tuple[NDArray[np.intp], Array]:
+        """Indices of the points in front of the camera and inside the image (as
+        :meth:`in_view`), and their pixel coordinates (as :meth:`project`)."""
+        pc = self.points_in_camera(g_co, points_o)
+        ids = np.flatnonzero(self._in_image(pc, min_depth_m))
+        return ids, self._pixels(pc[ids])
 
     def features(self, g_co: Array, points_o: Array) -> Array:
         """Feature vector (2n,) of paper A, in pixels."""
@@ -59,7 +74,9 @@ class PinholeCamera:
 
     def in_view(self, g_co: Array, points_o: Array, min_depth_m: float = 0.05) -> NDArray[np.bool_]:
         """Boolean mask (n,) of points in front of the camera and inside the image."""
-        pc = self.points_in_camera(g_co, points_o)
+        return self._in_image(self.points_in_camera(g_co, points_o), min_depth_m)
+
+    def _in_image(self, pc: Array, min_depth_m: float) -> NDArray[np.bool_]:
         z = pc[:, 2]
         ok = z > min_depth_m
         safe_z = np.where(ok, z, 1.0)
@@ -86,9 +103,14 @@ class PinholeCamera:
         dproj[:, 1, 2] = -self.fy * pc[:, 1] * inv_z * inv_z
         A = dproj @ R  # (n, 2, 3): derivative w.r.t. translation error
         # derivative w.r.t. rotation error r: A @ (-hat(p_o)) = cross(p_o, A_row) per row
-        po = points_o[:, None, :]  # (n, 1, 3)
-        B = np.cross(po, A)  # row a: a @ -hat(p) == cross(p, a)
-        return np.concatenate([A, B], axis=2).reshape(2 * n, 6)
+        J = np.empty((n, 2, 6))
+        J[:, :, :3] = A
+        px, py, pz = (points_o[:, k : k + 1] for k in range(3))  # (n, 1) each
+        ax, ay, az = A[:, :, 0], A[:, :, 1], A[:, :, 2]  # (n, 2) each
+        J[:, :, 3] = py * az - pz * ay  # row a: a @ -hat(p) == cross(p, a)
+        J[:, :, 4] = pz * ax - px * az
+        J[:, :, 5] = px * ay - py * ax
+        return J.reshape(2 * n, 6)
 
     def with_calibration_error(
         self, focal_rel: float, principal_px: tuple[float, float] = (0.0, 0.0)
