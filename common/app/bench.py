@@ -202,6 +202,7 @@ class _Inbox:
         return [self._payloads.popleft() for _ in range(len(self._payloads))]
 
 
+_VECTOR_FIELDS = ("p", "zeta", "vel", "omega", "f", "tau")
 _SEND_TIME = struct.Struct("<d")  # the bare stream's payload starts with its send time (s)
 _ARRIVAL_TIMEOUT_S = 0.02  # a DROP publisher may lose a put; the loop then goes on
 
@@ -214,9 +215,10 @@ def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
     ``rate_hz``, so they see the same load. The loop thread sends, then waits for the
     payload and works on it, as a node's tick works on what its mailbox collected. A latency
     runs from the monotonic time taken first thing in the send to the one taken once the loop
-    holds the sent time. Project: a StateMessage built from the prepared vectors and coupling
-    fields, encoded, put, received, decoded and validated. Bare: the send time packed into as
-    many prepared bytes, put, received, unpacked. ``stages_us`` splits the latency.
+    holds the sent time. Project: a StateMessage built from the prepared vectors (tuples, as
+    a tick hands them) and coupling fields, encoded, put, received, decoded and validated.
+    Bare: the send time packed into as many prepared bytes, put, received, unpacked.
+    ``stages_us`` splits the latency.
     """
     from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
     from zenoh_teleop.common.transport.net import (
@@ -230,9 +232,12 @@ def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
 
     encode = StateEncoder().encode  # as a node does: one encoder, its layouts compiled once
     decode = StateDecoder(sid="bench", role="master").decode
-    # what the node's state estimate hands the message; seq and the times are set per message
-    excluded = ("seq", "t", "ts")
-    fields = {k: v for k, v in _fields(_state_message(0, 0.0)).items() if k not in excluded}
+    # what a node's tick hands the encoder (three floats per vector); seq and times per message
+    fields: dict[str, Any] = {
+        k: tuple(map(float, v)) if k in _VECTOR_FIELDS else v
+        for k, v in _fields(_state_message(0, 0.0)).items()
+        if k not in ("seq", "t", "ts")
+    }
     size = len(encode(_state_message(0, 0.0)))
     bare_payload = bytearray(size)
     clock = time.monotonic
