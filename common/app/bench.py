@@ -11,8 +11,12 @@ tick's time goes (:mod:`.bench_tick`, from a second, instrumented run).
 
 from __future__ import annotations
 
+import collections
+import struct
 import tempfile
+import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +26,7 @@ from zenoh_teleop.common.app.bench_tick import tick_stages
 from zenoh_teleop.common.app.launcher import teleop_command
 from zenoh_teleop.common.app.roles import build_role
 from zenoh_teleop.common.config import load_scenario
-from zenoh_teleop.common.math.stats import median_p99_dict
+from zenoh_teleop.common.math.stats import median_p99, median_p99_dict
 from zenoh_teleop.common.node.teleop_node import initial_pose, target_points
 from zenoh_teleop.common.runtime.lockstep import run_lockstep
 
@@ -152,86 +156,146 @@ def _paced(n: int, rate_hz: float, send: Any) -> None:
         loop.wait()
 
 
-def _wait_count(counter: list[Any], n: int, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while len(counter) < n and time.monotonic() < deadline:
-        time.sleep(0.01)
+@dataclass
+class _Stream:
+    """Per-message times (s) of one bench_transport stream: the whole latency and its parts,
+    the sender's work until put returns, Zenoh's hand-over until the loop holds the payload,
+    and the loop's work on it (decode and validate, or unpack)."""
+
+    latency: list[float] = field(default_factory=list)
+    send: list[float] = field(default_factory=list)
+    zenoh: list[float] = field(default_factory=list)
+    receive: list[float] = field(default_factory=list)
+
+    def add(self, started: float, put: float, held: float, sent: float, done: float) -> None:
+        """One message: send started, put returned, loop held the payload, the time the
+        payload carries, loop done with it (s). A late one (sent before ``started``) is
+        counted in the latency only."""
+        self.latency.append(done - sent)
+        if sent == started:
+            self.send.append(put - started)
+            self.zenoh.append(held - put)
+            self.receive.append(done - held)
+
+    def stats(self) -> dict[str, Any]:
+        parts = ("latency", "send", "zenoh", "receive")
+        return {name: _percentiles_us(getattr(self, name)) for name in parts}
+
+
+class _Inbox:
+    """A subscriber callback's payloads for the loop thread, as a node's mailbox hands them
+    to its tick, with a wake-up for a loop that waits for the next one."""
+
+    def __init__(self) -> None:
+        self._payloads: collections.deque[bytes] = collections.deque()
+        self._arrived = threading.Event()
+
+    def on_sample(self, sample: Any) -> None:
+        self._payloads.append(sample.payload.to_bytes())
+        self._arrived.set()
+
+    def take(self, timeout_s: float) -> list[bytes]:
+        """Every waiting payload, oldest first, after waiting up to ``timeout_s`` (s) for one."""
+        if not self._payloads:
+            self._arrived.wait(timeout_s)
+        self._arrived.clear()
+        return [self._payloads.popleft() for _ in range(len(self._payloads))]
+
+
+_VECTOR_FIELDS = ("p", "zeta", "vel", "omega", "f", "tau")
+_SEND_TIME = struct.Struct("<d")  # the bare stream's payload starts with its send time (s)
+_ARRIVAL_TIMEOUT_S = 0.02  # a DROP publisher may lose a put; the loop then goes on
 
 
 def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
     """One-way latency of the node state path vs a bare Zenoh put of the same bytes.
 
-    Two sessions in this process on loopback; the project path is build + encode + put +
-    receive + decode/validate; the bare path puts the same number of bytes with the same QoS
-    (REAL_TIME, DROP, express) and only receives them. Latencies use the monotonic clock.
-    Both streams share the session pair, in alternating blocks, so they see the same load.
+    Two sessions in this process on loopback. Both streams are declared alike (REAL_TIME,
+    DROP, express; the mailboxes' subscriber) and sent in alternating blocks of 50 at
+    ``rate_hz``, so they see the same load. The loop thread sends, then waits for the
+    payload and works on it, as a node's tick works on what its mailbox collected. A latency
+    runs from the monotonic time taken first thing in the send to the one taken once the loop
+    holds the sent time. Project: a StateMessage built from the prepared vectors (tuples, as
+    a tick hands them) and coupling fields, encoded, put, received, decoded and validated.
+    Bare: the send time packed into as many prepared bytes, put, received, unpacked.
+    ``stages_us`` splits the latency.
     """
-    from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder
+    from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
     from zenoh_teleop.common.transport.net import (
         NetConfig,
         declare_state_publisher,
+        declare_state_subscriber,
         free_tcp_port,
         open_session,
         wait_matched,
     )
 
     encode = StateEncoder().encode  # as a node does: one encoder, its layouts compiled once
+    decode = StateDecoder(sid="bench", role="master").decode
+    # what a node's tick hands the encoder (three floats per vector); seq and times per message
+    fields: dict[str, Any] = {
+        k: tuple(map(float, v)) if k in _VECTOR_FIELDS else v
+        for k, v in _fields(_state_message(0, 0.0)).items()
+        if k not in ("seq", "t", "ts")
+    }
+    size = len(encode(_state_message(0, 0.0)))
+    bare_payload = bytearray(size)
+    clock = time.monotonic
+    project, bare = _Stream(), _Stream()
+    project_in, bare_in = _Inbox(), _Inbox()
 
     port = free_tcp_port()
     a = open_session(NetConfig(listen=(f"tcp/127.0.0.1:{port}",)))
     b = open_session(NetConfig(connect=(f"tcp/127.0.0.1:{port}",)))
-    project: list[float] = []
-    bare: list[float] = []
-    decoder = StateDecoder(sid="bench", role="master")
-
-    def on_project(sample: Any) -> None:
-        msg = decoder.decode(sample.payload.to_bytes(), time.time())
-        if msg is not None:
-            project.append(time.monotonic() - msg.t)
-
-    def on_bare(sample: Any) -> None:
-        data = sample.payload.to_bytes()
-        sent = float(np.frombuffer(data[:8], dtype=np.float64)[0])
-        bare.append(time.monotonic() - sent)
-
     subs = [
-        b.declare_subscriber("bench/project", on_project),
-        b.declare_subscriber("bench/bare", on_bare),
+        declare_state_subscriber(b, "bench/project", project_in.on_sample),
+        declare_state_subscriber(b, "bench/bare", bare_in.on_sample),
     ]
     pub_project = declare_state_publisher(a, "bench/project")
-    pub_bare = declare_state_publisher(a, "bench/bare")  # same QoS: isolate our code's cost
+    pub_bare = declare_state_publisher(a, "bench/bare")
     wait_matched(pub_project, 10.0)
     wait_matched(pub_bare, 10.0)
-    size = len(encode(_state_message(0, 0.0)))
-    filler = bytes(size - 8)
 
-    def send(k: int) -> None:
-        # alternate blocks of 50 messages, so the two paths never compete for the same tick;
+    def send_project(k: int) -> None:
         # the message's t carries the monotonic send time (the decoder only rejects the future)
-        if (k // 50) % 2 == 0:
-            pub_project.put(encode(_state_message(k, time.monotonic())))
-        else:
-            pub_bare.put(np.float64(time.monotonic()).tobytes() + filler)
+        started = clock()
+        pub_project.put(encode(StateMessage(**fields, seq=k, t=started, ts=k * 0.002)))
+        put = clock()
+        for data in project_in.take(_ARRIVAL_TIMEOUT_S):
+            held = clock()
+            msg = decode(data, time.time())
+            if msg is not None:
+                project.add(started, put, held, msg.t, clock())
 
-    _paced(2 * n, rate_hz, send)
-    _wait_count(project, n, 5.0)
-    _wait_count(bare, n, 5.0)
+    def send_bare(k: int) -> None:
+        started = clock()
+        _SEND_TIME.pack_into(bare_payload, 0, started)
+        pub_bare.put(bytes(bare_payload))
+        put = clock()
+        for data in bare_in.take(_ARRIVAL_TIMEOUT_S):
+            held = clock()
+            (sent,) = _SEND_TIME.unpack_from(data)
+            bare.add(started, put, held, sent, clock())
+
+    _paced(2 * n, rate_hz, lambda k: (send_project if (k // 50) % 2 == 0 else send_bare)(k))
     for sub in subs:
         sub.undeclare()
     b.close()
     a.close()
-    p_us, b_us = np.asarray(project) * 1e6, np.asarray(bare) * 1e6
+    p_med, p_p99 = median_p99(project.latency, 1e6)
+    b_med, b_p99 = median_p99(bare.latency, 1e6)
     return {
         "messages": n,
         "bytes": size,
-        "project_median_us": float(np.median(p_us)),
-        "project_p99_us": float(np.percentile(p_us, 99)),
-        "bare_median_us": float(np.median(b_us)),
-        "bare_p99_us": float(np.percentile(b_us, 99)),
-        "overhead_median_us": float(np.median(p_us) - np.median(b_us)),
-        "ratio_median": float(np.median(p_us) / np.median(b_us)),
-        "project_received": len(project),
-        "bare_received": len(bare),
+        "project_median_us": p_med,
+        "project_p99_us": p_p99,
+        "bare_median_us": b_med,
+        "bare_p99_us": b_p99,
+        "overhead_median_us": p_med - b_med,
+        "ratio_median": p_med / b_med,
+        "project_received": len(project.latency),
+        "bare_received": len(bare.latency),
+        "stages_us": {"project": project.stats(), "bare": bare.stats()},
     }
 
 

@@ -309,6 +309,21 @@ def declare_state_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher
     )
 
 
+def declare_state_subscriber(
+    session: zenoh.Session, key: str, callback: Callable[[zenoh.Sample], None]
+) -> zenoh.Subscriber[None]:
+    """Subscriber for a control stream: ``callback(sample)`` runs on a Python thread of the
+    subscriber's own, which zenoh-python hands each sample to.
+
+    Calling back on Zenoh's receive thread instead (``handlers.Callback(indirect=False)``)
+    saves that hand-off in one process but, with the publisher in another process as in a
+    run, it made the receiving 500 Hz loop's tick slower (median 250 against 163 us in three
+    of six paired runs, the p99 worse in four, 2 busy cores). Keep the subscriber referenced
+    and undeclare it from a loop.
+    """
+    return session.declare_subscriber(key, callback)
+
+
 def wait_matched(publisher: zenoh.Publisher, timeout_s: float) -> bool:
     """Wait until ``publisher`` has a matching subscriber; False on timeout (s)."""
     matched = threading.Event()
@@ -432,12 +447,15 @@ class LivelinessWatch:
         self.close()
 
 
+_PUT = zenoh.SampleKind.PUT
+
+
 class Mailbox:
     """Hands samples from a subscriber callback to a control loop without blocking the callback.
 
     Holds at most ``maxlen`` samples; when full, the oldest is dropped (a control loop wants the
     newest state) and counted in ``dropped_overflow``. Receive times come from ``clock`` (s,
-    monotonic by default), taken first thing in the callback.
+    monotonic by default), taken first thing in the callback (:func:`declare_state_subscriber`).
     """
 
     def __init__(
@@ -455,11 +473,11 @@ class Mailbox:
         self.received = 0
         self.dropped_overflow = 0
         self._closed = False
-        self._subscriber = session.declare_subscriber(key, self._on_sample)
+        self._subscriber = declare_state_subscriber(session, key, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         received_at = self._clock()
-        if sample.kind != zenoh.SampleKind.PUT:
+        if sample.kind != _PUT:
             return
         payload = sample.payload.to_bytes()
         with self._lock:
