@@ -120,6 +120,7 @@ from zenoh_teleop.common.math.quaternion import (
 from zenoh_teleop.common.vision.camera import PinholeCamera
 
 Estimator = Literal["vision", "fused", "fixed"]
+_ZERO3 = (0.0, 0.0, 0.0)
 Law = Literal["impedance", "hybrid"]
 ESTIMATORS: tuple[str, ...] = ("vision", "fused", "fixed")
 LAWS: tuple[str, ...] = ("impedance", "hybrid")
@@ -367,31 +368,47 @@ class ContactWrench:
         )  # fmt: skip
 
 
+def _rotate_rows(R: Array, vectors: Sequence[Array]) -> list[list[float]]:
+    """``R v`` for each 3-vector ``v``, on floats (rows of the result)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    out = []
+    for v in vectors:
+        x, y, z = v.tolist()
+        out.append(
+            [r00 * x + r01 * y + r02 * z, r10 * x + r11 * y + r12 * z, r20 * x + r21 * y + r22 * z]
+        )
+    return out
+
+
 def object_to_world(state_o: FrameState, g_wo: Array, q_wo: Array | None = None) -> FrameState:
     """A frame given in the (static) object frame, expressed in the world through ``g_wo``
     (``q_wo``: its rotation's quaternion, if the caller has it)."""
     R = g_wo[:3, :3]
     q = quat_from_matrix(R) if q_wo is None else q_wo
-    # one product for the five vectors; each row is a fresh contiguous vector
-    rows = np.array([state_o.p, state_o.v, state_o.omega, state_o.a, state_o.alpha]) @ R.T
+    rows = _rotate_rows(R, (state_o.p, state_o.v, state_o.omega, state_o.a, state_o.alpha))
+    ox, oy, oz = g_wo[:3, 3].tolist()
+    px, py, pz = rows[0]
+    rows[0] = [px + ox, py + oy, pz + oz]
+    world = np.array(rows)  # one array; each row is a contiguous vector
     return FrameState.unchecked(
-        rows[0] + g_wo[:3, 3],
+        world[0],
         np.array(unit_tuple(quat_multiply_tuple(q.tolist(), state_o.q.tolist()))),
-        rows[1],
-        rows[2],
-        rows[3],
-        rows[4],
+        world[1],
+        world[2],
+        world[3],
+        world[4],
     )
 
 
 def plan_to_world(plan: ObjectFramePlan, t_s: float, g_wo: Array, q_wo: Array) -> FrameState:
     """``plan.sample(t_s, g_wo)`` for a caller that has ``q_wo`` (no matrix logarithm)."""
-    R = g_wo[:3, :3]
     p, v, a = plan.path.sample(t_s)
-    rows = np.array([p, v, a]) @ R.T
-    zero = np.zeros(3)
+    rows = _rotate_rows(g_wo[:3, :3], (np.asarray(p), np.asarray(v), np.asarray(a)))
+    ox, oy, oz = g_wo[:3, 3].tolist()
+    px, py, pz = rows[0]
+    world = np.array([[px + ox, py + oy, pz + oz], rows[1], rows[2], _ZERO3])
     q = np.array(unit_tuple(quat_multiply_tuple(q_wo.tolist(), plan.q_ot.tolist())))
-    return FrameState.unchecked(rows[0] + g_wo[:3, 3], q, rows[1], zero, rows[2], zero)
+    return FrameState.unchecked(world[0], q, world[1], world[3], world[2], world[3])
 
 
 class ContactDetector:
@@ -401,9 +418,10 @@ class ContactDetector:
         self.threshold_n = float(threshold_n)
         self.in_contact = False
 
-    def update(self, force_w: Array) -> bool:
+    def update(self, force_w: Array | Sequence[float]) -> bool:
         """New flag for the force (3,) N on the tool."""
-        norm = math.sqrt(float(force_w @ force_w))
+        fx, fy, fz = force_w[0], force_w[1], force_w[2]
+        norm = math.sqrt(float(fx * fx + fy * fy + fz * fz))
         if self.in_contact:
             self.in_contact = norm >= 0.5 * self.threshold_n
         else:
@@ -544,6 +562,16 @@ class AvoidanceInfo:
     offset_rate_m_s: Array
 
 
+def _read_only_zeros() -> Array:
+    z = np.zeros(3)
+    z.setflags(write=False)
+    return z
+
+
+# no human and no offset to return from: the info of every such tick
+_NO_AVOIDANCE = AvoidanceInfo(math.inf, False, _read_only_zeros(), _read_only_zeros())
+
+
 class AvoidanceOffset:
     """The reference-path offset and null-space velocity of the module docstring (step 5)."""
 
@@ -560,7 +588,7 @@ class AvoidanceOffset:
         """Advance the offset by ``dt_s``; the joint-velocity reference (or None) and info."""
         if not human and not self._moving:
             # nothing to avoid and nothing to return from: offset and rate stay zero
-            return None, AvoidanceInfo(math.inf, False, np.zeros(3), np.zeros(3))
+            return None, _NO_AVOIDANCE
         av = self.spec.avoidance
         d_min = math.inf
         qdot_rep: Array | None = None
@@ -728,7 +756,7 @@ class ArmController:
         dt = self._dt
         g_wt = world.tool_pose()
         h_w = self._wrench(world.ft_raw(), world.sensor_pose(), g_wt)
-        in_contact = self.contact.update(h_w[:3])
+        in_contact = self.contact.update(h_w[:3].tolist())
 
         ekf_us: float | None = None
         est = self.estimate
@@ -759,7 +787,7 @@ class ArmController:
         q_t = quat_from_matrix(g_wt[:3, :3])
         arm = ArmState.unchecked(qdot, B, J, jdot_qdot, n, g_wt[:3, 3], q_t)
         compliant = self.impedance.step(dt, planned, h_w, wrench_extra)
-        tau = self.motion.torque(compliant, arm, qdot_ref=qdot_ref, wrench_measured=h_w)
+        tau = self.motion.torque_unchecked(compliant, arm, qdot_ref, h_w)
 
         if spec.law == "hybrid":
             tau = self._blend_hybrid(dt, tau, in_contact, planned, arm, h_w, g_plan, qdot_ref)

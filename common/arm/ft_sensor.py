@@ -83,7 +83,11 @@ class FtNoise:
 
     def apply(self, wrench: Array, rng: np.random.Generator) -> Array:
         """``wrench + bias + noise`` (6,). Draws 6 normals from ``rng`` only if a std is > 0."""
-        h = _vector("wrench", wrench, 6) + self._bias
+        return self.apply_unchecked(_vector("wrench", wrench, 6), rng)
+
+    def apply_unchecked(self, wrench: Array, rng: np.random.Generator) -> Array:
+        """:meth:`apply` for a finite float (6,) array (a simulator's reading, every tick)."""
+        h: Array = wrench + self._bias
         if self._std is not None:
             h += self._std * rng.standard_normal(6)
         return h

@@ -191,27 +191,57 @@ def _spring_tuple(k: Sequence[float], q: Sequence[float]) -> tuple[float, float,
     )
 
 
+def _translation_step(
+    m: float, d: float, k: float, v: float, p: float, f: float, dt: float
+) -> tuple[float, float, float]:
+    """One axis of ``m Δp̈ + d Δṗ + k Δp = f``: new ``Δṗ``, ``Δp`` and ``Δp̈`` (module
+    docstring's scheme: implicit damping, spring at the old deviation, position from the new
+    speed)."""
+    v_new = (m * v + dt * (f - k * p)) / (m + dt * d)
+    p_new = p + dt * v_new
+    return v_new, p_new, (f - d * v_new - k * p_new) / m
+
+
 class ImpedanceFilter:
     """The compliant frame of paper B's position-based visual impedance (see module docstring).
 
     ``step`` advances the explicit :class:`ImpedanceState` by ``dt_s`` and returns the
     compliant frame for the planned frame given (the plan sampled at the end of the step).
+    The state is kept on floats between steps; :attr:`state` reads it as arrays.
     """
 
     def __init__(self, gains: ImpedanceGains, state: ImpedanceState | None = None) -> None:
         self.gains = gains
-        self.state = state if state is not None else ImpedanceState()
+        self.reset(state)
 
     def reset(self, state: ImpedanceState | None = None) -> None:
         """Restart from ``state`` (default: compliant frame = planned frame, at rest)."""
-        self.state = state if state is not None else ImpedanceState()
+        s = state if state is not None else ImpedanceState()
+        self._state: ImpedanceState | None = s
+        self._dp: list[float] = s.dp.tolist()
+        self._dv: list[float] = s.dv.tolist()
+        self._q_dc: Sequence[float] = s.q_dc.tolist()
+        self._dw: list[float] = s.dw.tolist()
+
+    @property
+    def state(self) -> ImpedanceState:
+        """The deviation after the last step (arrays, built on demand)."""
+        if self._state is None:
+            self._state = ImpedanceState.unchecked(
+                np.array(self._dp), np.array(self._dv), np.array(self._q_dc), np.array(self._dw)
+            )
+        return self._state
+
+    @state.setter
+    def state(self, value: ImpedanceState) -> None:
+        self.reset(value)
 
     def step(
         self,
         dt_s: float,
         planned: FrameState,
-        wrench: Array,
-        wrench_extra: Array | None = None,
+        wrench: Array | Sequence[float],
+        wrench_extra: Array | Sequence[float] | None = None,
     ) -> FrameState:
         """Advance by ``dt_s`` (s) under ``wrench`` (+ ``wrench_extra``); the compliant frame.
 
@@ -225,72 +255,65 @@ class ImpedanceFilter:
         if wrench_extra is not None:
             extra = _finite_floats("wrench_extra", wrench_extra, 6)
             h = [a + b for a, b in zip(h, extra, strict=True)]
-        s = self.state
         dt = float(dt_s)
         g = self.gains
-        f, mu = h[:3], h[3:]
+        f0, f1, f2, m0, m1, m2 = h
 
-        # translation: implicit damping, spring at the old deviation, position from new speed
-        dv = [
-            (m * v + dt * (fi - k * p)) / (m + dt * d)
-            for m, d, k, v, p, fi in zip(
-                g.M_p, g.D_p, g.K_p, s.dv.tolist(), s.dp.tolist(), f, strict=True
-            )
-        ]
-        dp = [p + dt * v for p, v in zip(s.dp.tolist(), dv, strict=True)]
-        da = [
-            (fi - d * v - k * p) / m
-            for m, d, k, v, p, fi in zip(g.M_p, g.D_p, g.K_p, dv, dp, f, strict=True)
-        ]
+        # translation, per axis: M_p Δp̈ + D_p Δṗ + K_p Δp = f + f_extra
+        (Mx, My, Mz), (Dx, Dy, Dz), (Kx, Ky, Kz) = g.M_p, g.D_p, g.K_p
+        (vx, vy, vz), (px, py, pz) = self._dv, self._dp
+        vx, px, ax = _translation_step(Mx, Dx, Kx, vx, px, f0, dt)
+        vy, py, ay = _translation_step(My, Dy, Ky, vy, py, f1, dt)
+        vz, pz, az = _translation_step(Mz, Dz, Kz, vz, pz, f2, dt)
 
-        # rotation, same scheme on the quaternion; q_dc turns by dw expressed in "d"
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(planned.q.tolist())
-        m0, m1, m2 = mu
-        mu_d = (
-            r00 * m0 + r10 * m1 + r20 * m2,
-            r01 * m0 + r11 * m1 + r21 * m2,
-            r02 * m0 + r12 * m1 + r22 * m2,
-        )  # R_dᵀ μ
-        q_old = s.q_dc.tolist()
-        spring = _spring_tuple(g.K_o, q_old)
-        dw = [
-            (m * w + dt * (u - sp)) / (m + dt * d)
-            for m, d, w, u, sp in zip(g.M_o, g.D_o, s.dw.tolist(), mu_d, spring, strict=True)
-        ]
+        # rotation, same scheme on the quaternion; q_dc turns by dw expressed in "d":
+        # M_o Δω̇ + D_o Δω + K'_o ε = R_dᵀ μ
+        q_d = planned.q.tolist()
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(q_d)
+        u0 = r00 * m0 + r10 * m1 + r20 * m2
+        u1 = r01 * m0 + r11 * m1 + r21 * m2
+        u2 = r02 * m0 + r12 * m1 + r22 * m2  # R_dᵀ μ
+        (Mo0, Mo1, Mo2), (Do0, Do1, Do2) = g.M_o, g.D_o
+        q_old = self._q_dc
+        s0, s1, s2 = _spring_tuple(g.K_o, q_old)
+        w0, w1, w2 = self._dw
+        w0 = (Mo0 * w0 + dt * (u0 - s0)) / (Mo0 + dt * Do0)
+        w1 = (Mo1 * w1 + dt * (u1 - s1)) / (Mo1 + dt * Do1)
+        w2 = (Mo2 * w2 + dt * (u2 - s2)) / (Mo2 + dt * Do2)
         q_dc = unit_tuple(
-            quat_multiply_tuple(quat_from_rotvec_tuple(dw[0] * dt, dw[1] * dt, dw[2] * dt), q_old)
+            quat_multiply_tuple(quat_from_rotvec_tuple(w0 * dt, w1 * dt, w2 * dt), q_old)
         )
         if q_dc[0] < 0.0:  # same rotation; keeps the reported state on the short way
             q_dc = (-q_dc[0], -q_dc[1], -q_dc[2], -q_dc[3])
-        spring = _spring_tuple(g.K_o, q_dc)
-        dw_rate = [
-            (u - d * w - sp) / m
-            for m, d, w, u, sp in zip(g.M_o, g.D_o, dw, mu_d, spring, strict=True)
-        ]
+        s0, s1, s2 = _spring_tuple(g.K_o, q_dc)
+        a0 = (u0 - Do0 * w0 - s0) / Mo0
+        a1 = (u1 - Do1 * w1 - s1) / Mo1
+        a2 = (u2 - Do2 * w2 - s2) / Mo2
 
-        self.state = ImpedanceState.unchecked(
-            np.array(dp), np.array(dv), np.array(q_dc), np.array(dw)
+        self._dp, self._dv, self._q_dc, self._dw = [px, py, pz], [vx, vy, vz], q_dc, [w0, w1, w2]
+        self._state = None
+        # the compliant frame: p_c = p_d + Δp, ω_c = ω_d + R_d Δω, α_c = α_d + R_d Δω̇ + ω_d × R_d Δω
+        wx = r00 * w0 + r01 * w1 + r02 * w2
+        wy = r10 * w0 + r11 * w1 + r12 * w2
+        wz = r20 * w0 + r21 * w1 + r22 * w2
+        (ox, oy, oz), (bx, by, bz) = planned.omega.tolist(), planned.alpha.tolist()
+        (cx, cy, cz), (vdx, vdy, vdz), (adx, ady, adz) = (
+            planned.p.tolist(),
+            planned.v.tolist(),
+            planned.a.tolist(),
         )
-        w0, w1, w2 = dw
-        dw_world = (
-            r00 * w0 + r01 * w1 + r02 * w2,
-            r10 * w0 + r11 * w1 + r12 * w2,
-            r20 * w0 + r21 * w1 + r22 * w2,
+        rows = np.array(
+            [
+                [cx + px, cy + py, cz + pz],
+                [vdx + vx, vdy + vy, vdz + vz],
+                [ox + wx, oy + wy, oz + wz],
+                [adx + ax, ady + ay, adz + az],
+                [
+                    bx + (r00 * a0 + r01 * a1 + r02 * a2) + (oy * wz - oz * wy),
+                    by + (r10 * a0 + r11 * a1 + r12 * a2) + (oz * wx - ox * wz),
+                    bz + (r20 * a0 + r21 * a1 + r22 * a2) + (ox * wy - oy * wx),
+                ],
+            ]
         )
-        a0, a1, a2 = dw_rate
-        ox, oy, oz = planned.omega.tolist()
-        wx, wy, wz = dw_world
-        alpha = planned.alpha.tolist()
-        alpha_c = (
-            alpha[0] + (r00 * a0 + r01 * a1 + r02 * a2) + (oy * wz - oz * wy),
-            alpha[1] + (r10 * a0 + r11 * a1 + r12 * a2) + (oz * wx - ox * wz),
-            alpha[2] + (r20 * a0 + r21 * a1 + r22 * a2) + (ox * wy - oy * wx),
-        )
-        return FrameState.unchecked(
-            planned.p + np.array(dp),
-            np.array(unit_tuple(quat_multiply_tuple(planned.q.tolist(), q_dc))),
-            planned.v + np.array(dv),
-            np.array([ox + wx, oy + wy, oz + wz]),
-            planned.a + np.array(da),
-            np.array(alpha_c),
-        )
+        q_c = np.array(unit_tuple(quat_multiply_tuple(q_d, q_dc)))
+        return FrameState.unchecked(rows[0], q_c, rows[1], rows[2], rows[3], rows[4])

@@ -145,6 +145,14 @@ class TaskCommand:
         object.__setattr__(self, "accel", _array("accel", self.accel, (6,)))
         object.__setattr__(self, "wrench", _array("wrench", self.wrench, (6,)))
 
+    @classmethod
+    def unchecked(cls, accel: Array, wrench: Array) -> TaskCommand:
+        """Build without validation, for float (6,) arrays computed from checked inputs."""
+        obj = object.__new__(cls)
+        object.__setattr__(obj, "accel", accel)
+        object.__setattr__(obj, "wrench", wrench)
+        return obj
+
 
 @dataclass(frozen=True)
 class InverseDynamicsConfig:
@@ -264,6 +272,13 @@ def task_torque(
     ref = None
     if config.null_damping > 0.0 and qdot_ref is not None:
         ref = _array("qdot_ref", qdot_ref, (arm.dof,))
+    return _task_torque(arm, command, config, ref)
+
+
+def _task_torque(
+    arm: ArmState, command: TaskCommand, config: InverseDynamicsConfig, ref: Array | None
+) -> Array:
+    """:func:`task_torque` for a checked ``q̇_ref`` (or None)."""
     # q̈* = J⁺ b + (I - J⁺J) y = y + J⁺ (b - J y) with y = k_null (q̇_ref - q̇): one solve
     b = command.accel - arm.jdot_qdot
     rows = config.row_mask
@@ -345,3 +360,13 @@ class CartesianMotionController:
         """Joint torques (n) that make the tool track ``reference`` (see module docstring)."""
         cmd = tracking_command(reference, arm, self.gains, v_offset, wrench_measured)
         return task_torque(arm, cmd, self.config, qdot_ref)
+
+    def torque_unchecked(
+        self, reference: FrameState, arm: ArmState, qdot_ref: Array | None, wrench_measured: Array
+    ) -> Array:
+        """:meth:`torque` without validating the arrays (all float, of the arm's shapes): the
+        per-tick path of a caller that checks the torque it gets (non-finite in, non-finite
+        out)."""
+        accel = _tracking_accel(reference, arm, self.gains, None)
+        ref = qdot_ref if self.config.null_damping > 0.0 else None
+        return _task_torque(arm, TaskCommand.unchecked(accel, -wrench_measured), self.config, ref)

@@ -405,7 +405,7 @@ class ArmWorld(BulletWorld):
         self._true_features: tuple[Array, NDArray[np.intp]] | None = None
         self._R_wb = rotz(spec.base_yaw_rad)  # base axes → world axes, for PyBullet's Jacobian
         self._arrays: dict[str, Array] = {}  # per-state cache, cleared by step and reset
-        self._qlists: tuple[list[float], list[float]] | None = None
+        self._qlists: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._com: tuple[Vec3, Rows3x3] | None = None
         self._com_to_tip = spec.tool.length_m - spec.tool.com_m  # along z_s (m)
         self._tau = [0.0] * DOF
@@ -624,11 +624,12 @@ class ArmWorld(BulletWorld):
             self._arrays[key] = value
         return value
 
-    def _joint_lists(self) -> tuple[list[float], list[float]]:
+    def _joint_lists(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Joint angles and rates of the current state as floats: one PyBullet read per step."""
         if self._qlists is None:
             self._check_open()
-            states = self._joint_states()
-            self._qlists = ([s[0] for s in states], [s[1] for s in states])
+            q, qd, *_ = zip(*self._joint_states(), strict=True)
+            self._qlists = (q, qd)
         return self._qlists
 
     def link_positions(self) -> Array:
@@ -736,13 +737,16 @@ class ArmWorld(BulletWorld):
 
         return self._memo("twist", compute)
 
-    def _jacobian_at(self, q: list[float]) -> Array:
-        lin, ang = self._jacobian(q, self._zeros, self._zeros)
-        J = np.array([*lin, *ang])
-        if self._spec.base_yaw_rad != 0.0:  # PyBullet returns base axes
-            J[:3] = self._R_wb @ J[:3]
-            J[3:] = self._R_wb @ J[3:]
+    def _to_world_axes(self, J: Array) -> Array:
+        """Jacobians (..., 6, 7) from PyBullet's base axes to world axes, in place."""
+        if self._spec.base_yaw_rad != 0.0:
+            J[..., :3, :] = self._R_wb @ J[..., :3, :]
+            J[..., 3:, :] = self._R_wb @ J[..., 3:, :]
         return J
+
+    def _jacobian_at(self, q: Sequence[float]) -> Array:
+        lin, ang = self._jacobian(q, self._zeros, self._zeros)
+        return self._to_world_axes(np.array([*lin, *ang]))
 
     def tool_jacobian(self) -> Array:
         """``J`` (6 x 7): ``[v; ω] = J q̇`` of the tool tip, world frame."""
@@ -758,13 +762,20 @@ class ArmWorld(BulletWorld):
 
         def compute() -> Array:
             q, qd = self._joint_lists()
-            speed = max(abs(v) for v in qd)
+            speed = max(map(abs, qd))
             if speed == 0.0:
                 return np.zeros(6)
             eps = 1e-5 / speed
             qp = [a + eps * b for a, b in zip(q, qd, strict=True)]
             qm = [a - eps * b for a, b in zip(q, qd, strict=True)]
-            return (self._jacobian_at(qp) - self._jacobian_at(qm)) @ np.array(qd) / (2.0 * eps)
+            zeros = self._zeros
+            # both Jacobians in one array: [J(q + ε q̇), J(q - ε q̇)]
+            J_pm = self._to_world_axes(
+                np.array(
+                    [self._jacobian(qp, zeros, zeros), self._jacobian(qm, zeros, zeros)]
+                ).reshape(2, 6, DOF)
+            )
+            return (J_pm[0] - J_pm[1]) @ self.joint_velocities() / (2.0 * eps)
 
         return self._memo("jdqd", compute)
 
@@ -801,7 +812,7 @@ class ArmWorld(BulletWorld):
         """The F/T sensor's sample of the last step (6,): :meth:`ft_exact` plus the spec's bias
         and noise (one draw per step; repeated calls within a step return the same sample)."""
         return self._memo(
-            "ft_raw", lambda: self._spec.ft_noise.apply(self.ft_exact(), self._ft_rng)
+            "ft_raw", lambda: self._spec.ft_noise.apply_unchecked(self.ft_exact(), self._ft_rng)
         )
 
     def contact_state(self) -> ContactState:
