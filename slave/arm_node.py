@@ -31,7 +31,7 @@ plane errors, human distance, timings).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -67,6 +67,47 @@ if TYPE_CHECKING:
     from zenoh_teleop.common.sim.arm import ArmWorldSpec
 
 R_MAP = rotx(math.pi)  # object-frame displacement -> channel coordinates (see the docstring)
+Rows3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+_R_MAP: Rows3 = tuple(tuple(row) for row in R_MAP.tolist())  # type: ignore[assignment]
+
+
+def _zeros() -> Array:
+    z = np.zeros(3)
+    z.setflags(write=False)
+    return z
+
+
+_ZEROS = _zeros()  # the arm's attitude channel: no angular velocity, no torque
+
+
+def _rotation_rows(g: Array) -> Rows3:
+    """The rotation of a 4x4 pose as three row tuples of floats."""
+    (r00, r01, r02, _), (r10, r11, r12, _), (r20, r21, r22, _), _ = g.tolist()
+    return (r00, r01, r02), (r10, r11, r12), (r20, r21, r22)
+
+
+def _apply(R: Rows3, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``R v`` on floats."""
+    (a, b, c), (d, e, f), (g, h, i) = R
+    return a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z
+
+
+def _transpose_apply(R: Rows3, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``Rᵀ v`` on floats."""
+    (a, b, c), (d, e, f), (g, h, i) = R
+    return a * x + d * y + g * z, b * x + e * y + h * z, c * x + f * y + i * z
+
+
+def _floats3(v: Array | Sequence[float]) -> tuple[float, float, float]:
+    """A 3-vector of the bilateral layer (numpy array or tuple of floats) as floats."""
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else v
+    return float(x), float(y), float(z)
+
+
+def _channel_vector(v: tuple[float, float, float]) -> Array:
+    """A vector handed to the bilateral layer (its RobotState and Wrench fields): one place
+    decides the representation it takes."""
+    return np.array(v)
 
 
 def arm_world_spec(scenario: Scenario) -> ArmWorldSpec:
@@ -249,25 +290,35 @@ class ArmSlaveNode(EndpointNode):
         )
 
     def _channel_state(self, g_wo: Array, cmd: ArmCommand | None) -> RobotState:
-        """Channel coordinates of the compliant frame (the home pose before the first tick)."""
-        R_ow = g_wo[:3, :3].T
+        """Channel coordinates of the compliant frame (the home pose before the first tick):
+        ``q = q_0 + s R_map (R_ow (p_c - o) - p_home)``, ``q̇ = s R_map R_ow v_c``."""
+        R_wo = _rotation_rows(g_wo)
         if cmd is None:
-            p_o, v_w = self._home_o, np.zeros(3)
+            (px, py, pz), (vx, vy, vz) = self._home_o.tolist(), (0.0, 0.0, 0.0)
         else:
-            p_o, v_w = R_ow @ (cmd.compliant.p - g_wo[:3, 3]), cmd.compliant.v
-        q = self._q0 + self._scale * (R_MAP @ (p_o - self._home_o))
-        qdot = self._scale * (R_MAP @ (R_ow @ v_w))
-        return RobotState(-q, self._zeta, qdot, np.zeros(3))
+            (cx, cy, cz), (ox, oy, oz) = cmd.compliant.p.tolist(), g_wo[:3, 3].tolist()
+            px, py, pz = _transpose_apply(R_wo, cx - ox, cy - oy, cz - oz)
+            vx, vy, vz = _transpose_apply(R_wo, *cmd.compliant.v.tolist())
+        s = self._scale
+        hx, hy, hz = self._home_o.tolist()
+        dx, dy, dz = _apply(_R_MAP, px - hx, py - hy, pz - hz)
+        q0x, q0y, q0z = self._q0.tolist()
+        wx, wy, wz = _apply(_R_MAP, vx, vy, vz)
+        p_co = (-(q0x + s * dx), -(q0y + s * dy), -(q0z + s * dz))
+        return RobotState(
+            _channel_vector(p_co), self._zeta, _channel_vector((s * wx, s * wy, s * wz)), _ZEROS
+        )
 
     def tick(self) -> bytes:
         """One control period; returns the encoded outgoing state message."""
         t = self.t_s
         own = self._own
         control = self.endpoint.control(own, self.dt_s)
-        g_plan = self.controller.estimate.g_plan
-        R_wo = g_plan[:3, :3]
-        f_w = self._scale * (R_wo @ (R_MAP.T @ control.force))
-        extra = np.concatenate([f_w, np.zeros(3)])
+        R_wo = _rotation_rows(self.controller.estimate.g_plan)  # the plan's, before this step
+        s = self._scale
+        # f_w = s R_wo R_mapᵀ f_q
+        fx, fy, fz = _apply(R_wo, *_transpose_apply(_R_MAP, *_floats3(control.force)))
+        extra = (s * fx, s * fy, s * fz, 0.0, 0.0, 0.0)
         cmd = self.controller.step(t, self.world, self.reference, extra, self.human.capsules())
         self.world.set_joint_torques(cmd.tau)
         self.world.step(self.substeps)
@@ -278,7 +329,9 @@ class ArmSlaveNode(EndpointNode):
             if ekf is not None and ekf.innovation_stats.features_used == 0:
                 self.counters.frames_without_features += 1
         self.counters.ticks += 1
-        self._external = Wrench(R_MAP @ (R_wo.T @ cmd.h_w[:3]) / self._scale, np.zeros(3))
+        # f_q = R_map R_ow h / s
+        hx, hy, hz = _apply(_R_MAP, *_transpose_apply(R_wo, *cmd.h_w[:3].tolist()))
+        self._external = Wrench(_channel_vector((hx / s, hy / s, hz / s)), _ZEROS)
         self._own = self._channel_state(cmd.g_wo_plan, cmd)
         self.endpoint.check_stability(t, own)
         if self._telemetry is not None and t + 1e-9 >= self._next_row_s:

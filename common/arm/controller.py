@@ -742,7 +742,7 @@ class ArmController:
         t_s: float,
         world: ArmSensing,
         reference: Reference,
-        wrench_extra: Array | None = None,
+        wrench_extra: Array | Sequence[float] | None = None,
         human: Sequence[Capsule] = (),
     ) -> ArmCommand:
         """One control period at time ``t_s`` (s): read ``world``, estimate, control.

@@ -165,8 +165,12 @@ def _finite(name: str, value: object, size: int) -> Array:
 
 def _finite_floats(name: str, value: object, size: int) -> list[float]:
     """:func:`_finite` as a list of floats."""
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    out: list[float] = arr.tolist()
+    if isinstance(value, np.ndarray) and value.dtype == np.float64:
+        out: list[float] = value.ravel().tolist()
+    elif isinstance(value, tuple | list) and all(type(v) is float for v in value):
+        out = list(value)
+    else:
+        out = np.asarray(value, dtype=float).reshape(-1).tolist()
     if len(out) != size or not all(map(math.isfinite, out)):
         raise ImpedanceError(f"{name}={value!r}: must be {size} finite numbers")
     return out
