@@ -60,9 +60,10 @@ N·m; timings in µs). Orientations are scalar-first unit quaternions.
 Cost: the step runs at 1 kHz next to the physics in one Python process, so its 3- and 4-vector
 algebra is done on floats (a numpy call costs more than the arithmetic at that size), the
 world's readings are not re-validated (a non-finite one surfaces as a non-finite torque, then
-reported by :class:`~common.arm.motion_control.ArmState`'s validation), and the tick before a
-camera frame computes that frame's EKF prediction (:meth:`ObjectEstimate.prepare`), so no tick
-carries the whole filter.
+reported by :class:`~common.arm.motion_control.ArmState`'s validation), and the filter's work
+for a frame is spread over four ticks (:meth:`ObjectEstimate.work_ahead`: prediction two ticks
+before, linearisation the tick before, the update at the frame, its covariance the tick after),
+so no tick carries the whole filter.
 
 Pure: numpy (and SciPy's LAPACK through the filter and the motion loop); no simulator, no clock
 (the step timer is injectable).
@@ -492,6 +493,26 @@ class ObjectEstimate:
         self.ekf.prepare(t_s - self._t_last)
         return True
 
+    def work_ahead(self, t_s: float, dt_s: float) -> bool:
+        """At a tick ``t_s`` without a frame (ticks ``dt_s`` apart): the filter's work that can
+        be done before or after a frame, one piece per tick. Two ticks before a frame its
+        prediction, the tick before the linearisation at the predicted state
+        (:meth:`ObjectPoseEkf.prepare_prediction`, :meth:`~ObjectPoseEkf.prepare_linearization`),
+        the tick after it the update's covariance (:meth:`~ObjectPoseEkf.finish_update`); the
+        filter is left as it is, so the results are those of doing it all at the frame. True
+        if it did something."""
+        ekf = self.ekf
+        if ekf is None or self._t_last is None:
+            return False
+        if self.due(t_s + dt_s):
+            if ekf.prepare_linearization():
+                return True
+            return self.prepare(t_s + dt_s)
+        if self.due(t_s + 2.0 * dt_s) and t_s + 2.0 * dt_s > self._t_last:
+            ekf.prepare_prediction(t_s + 2.0 * dt_s - self._t_last)
+            return True
+        return ekf.finish_update()
+
     def update(self, t_s: float, world: ArmSensing, contact: ContactMeasurement | None) -> None:
         """Predict to ``t_s`` and fuse the frame (and ``contact`` if given)."""
         assert self.ekf is not None
@@ -648,8 +669,10 @@ class ArmCommand:
     compensated contact wrench (env on tool, about the tip); ``in_contact``; ``g_wo`` the latest
     object estimate and ``g_wo_plan`` its smoothed copy the plan used; ``avoidance``;
     ``hybrid_weight`` (0 = impedance torque, 1 = hybrid); ``ekf_updated``; ``step_us`` (this
-    step's compute time) and ``ekf_us`` (EKF predict + update time, None without a frame; the
-    prediction is computed the tick before the frame, see :meth:`ArmController.step`).
+    step's compute time) and ``ekf_us`` (None without a frame: the filter's work since the
+    previous frame, spread over the ticks around the frames by
+    :meth:`ObjectEstimate.work_ahead`: this frame's prediction, linearisation and update and
+    the previous update's covariance).
     """
 
     tau: Array
@@ -795,12 +818,12 @@ class ArmController:
             ArmState(qdot, B, J, jdot_qdot, n, g_wt[:3, 3], q_t)  # names a bad world reading
             raise ArmControllerError(f"tau={tau!r}: the control law gave a non-finite torque")
 
-        if ekf_us is None and est.due(t_s + dt):
-            # the next tick fuses a frame: predict for it now, so no tick carries the whole
-            # filter (the result is the same; its cost counts in that frame's ekf_us)
+        if ekf_us is None:
+            # spread the filter's work for a frame over the ticks around it, so no tick carries
+            # it all (the results are the same; its cost counts in the next frame's ekf_us)
             t_p = self._timer()
-            if est.prepare(t_s + dt):
-                self._prepare_us = (self._timer() - t_p) * 1e-3
+            if est.work_ahead(t_s, dt):
+                self._prepare_us += (self._timer() - t_p) * 1e-3
 
         step_us = (self._timer() - t0) * 1e-3
         return ArmCommand(

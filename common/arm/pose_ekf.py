@@ -516,13 +516,15 @@ class ObjectPoseEkf:
         self._noise_cache: dict[tuple[int, bool], Array] = {}
         self._linearization: _Linearization | None = None  # at the current state
         self._pending: _Prediction | None = None  # from prepare(), not yet taken by predict()
+        self._covariance_job: _CovarianceUpdate | None = None  # of the last update, not yet done
         self._stats = UpdateStats()
         self._counters = _Counters()
 
     # -- read-only views ------------------------------------------------------------------
     @property
     def state(self) -> Array:
-        """Copy of the 13-vector state."""
+        """Copy of the 13-vector state (an update's state is there at once, its covariance
+        after :meth:`finish_update`)."""
         return self._w.copy()
 
     @property
@@ -533,6 +535,7 @@ class ObjectPoseEkf:
     @property
     def covariance(self) -> Array:
         """Copy of the 13x13 covariance (rank ≤ 12: no variance along ``q`` itself)."""
+        self.finish_update()
         return self._P.copy()
 
     @property
@@ -553,6 +556,7 @@ class ObjectPoseEkf:
     @property
     def rejected_updates(self) -> int:
         """Whole updates dropped because the innovation covariance or result was not finite."""
+        self.finish_update()
         return self._counters.updates_rejected
 
     def surface_plane(self) -> tuple[Array, float]:
@@ -568,6 +572,7 @@ class ObjectPoseEkf:
         ``dt_s`` (within 1e-12 s).
         """
         dt = self._check_dt(dt_s)
+        self.finish_update()
         pending, self._pending = self._pending, None
         if pending is not None and abs(pending.dt_s - dt) <= _SAME_DT_S:
             self._w, self._P, self._linearization = pending.w, pending.P, pending.linearization
@@ -583,9 +588,27 @@ class ObjectPoseEkf:
         A 1 kHz loop calls this the tick before a camera frame is due, so that tick and the
         frame's own tick share the filter's work; the results are the same as without it.
         """
+        self.prepare_prediction(dt_s)
+        self.prepare_linearization()
+
+    def prepare_prediction(self, dt_s: float | None = None) -> None:
+        """The first half of :meth:`prepare`: the state and covariance ``dt_s`` on."""
         dt = self._check_dt(dt_s)
+        self.finish_update()
         w, P = self._predicted(dt)
-        self._pending = _Prediction(dt, w, P, self._linearize(w))
+        self._pending = _Prediction(dt, w, P, None)
+
+    def prepare_linearization(self) -> bool:
+        """The second half of :meth:`prepare`: the feature linearisation at the prepared
+        state. False (nothing done) without a prepared prediction."""
+        pending = self._pending
+        if pending is None:
+            return False
+        if pending.linearization is None:
+            self._pending = _Prediction(
+                pending.dt_s, pending.w, pending.P, self._linearize(pending.w)
+            )
+        return True
 
     def _check_dt(self, dt_s: float | None) -> float:
         dt = self.spec.sample_time_s if dt_s is None else float(dt_s)
@@ -648,6 +671,7 @@ class ObjectPoseEkf:
         """Fuse the visible features (k, 2) px of landmark ``ids`` (k,) and, in contact, the
         force/kinematics measurement. Non-finite parts are skipped and counted."""
         self._pending = None  # prepared for the state before this update
+        self.finish_update()
         lin = self._linearization
         if lin is None:
             lin = self._linearization = self._linearize(self._w)
@@ -792,26 +816,56 @@ class ObjectPoseEkf:
         K = sol[:, :STATE_DIM].T  # S symmetric: K = P Hᵀ S⁻¹
         nis = float(nu @ sol[:, STATE_DIM])
         w = self._w + K @ nu
-        if not math.isfinite(nis + float(w.sum())):
+        # a finite K keeps the deferred covariance finite (short of an overflow)
+        if not math.isfinite(nis + float(w.sum()) + float(K.sum())):
             return None
         q = w[3:7].tolist()
         if not q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] > 1e-18:
             return None
         u, T_q = _normalisation(q)
+        w[3:7] = u
+        self._covariance_job = _CovarianceUpdate(P, K, H7, r, T_q)
+        self._w = w
+        self._linearization = None
+        return nis
+
+    def finish_update(self) -> bool:
+        """The last update's covariance, ``P <- (T (I - K H)) P (T (I - K H))ᵀ + (T K) R (T K)ᵀ``
+        (the state is updated at once; the covariance is needed only by the next prediction,
+        so a control loop may call this on a later tick; every read of it calls it first).
+
+        A non-finite result (an overflow: the update checked ``K``) keeps the covariance from
+        before the update (counted in :attr:`rejected_updates`). True if there was one to do."""
+        job, self._covariance_job = self._covariance_job, None
+        if job is None:
+            return False
+        K, H7, T_q = job.K, job.H7, job.T_q
         A = _I13.copy()
         A[:, :POSE_DIM] -= K @ H7
         A[3:7] = T_q @ A[3:7]
         TK = K.copy()
         TK[3:7] = T_q @ K[3:7]
-        P_new = A @ P @ A.T + (TK * r) @ TK.T
+        P_new = A @ job.P @ A.T + (TK * job.r) @ TK.T
         if not math.isfinite(float(P_new.sum())):
-            return None
+            self._counters.updates_rejected += 1
+            return True
         P_new += P_new.T
         P_new *= 0.5
-        w[3:7] = u
-        self._w, self._P = w, P_new
-        self._linearization = None
-        return nis
+        self._P = P_new
+        return True
+
+
+@dataclass(frozen=True, eq=False)
+class _CovarianceUpdate:
+    """What :meth:`ObjectPoseEkf.finish_update` needs of an update: the covariance before it,
+    the gain ``K`` (13, m), the Jacobian ``H`` (m, 7), the noise diagonal ``r`` (m,) and the
+    quaternion normalisation's Jacobian ``T_q`` (4, 4)."""
+
+    P: Array
+    K: Array
+    H7: Array
+    r: Array
+    T_q: Array
 
 
 @dataclass(frozen=True, eq=False)
@@ -836,4 +890,4 @@ class _Prediction:
     dt_s: float
     w: Array
     P: Array
-    linearization: _Linearization
+    linearization: _Linearization | None

@@ -716,13 +716,35 @@ class ArmWorld(BulletWorld):
             ]
         )
 
+    def _tool_poses(self) -> Array:
+        """``g_ws`` and ``g_wt`` (each read-only) from one centre-of-mass read; ``g_ws``."""
+        (x, y, z), (r00, r01, r02, r10, r11, r12, r20, r21, r22) = self._tool_com_frame()
+        poses = np.array(
+            [
+                [
+                    [r00, r01, r02, x + offset * r02],
+                    [r10, r11, r12, y + offset * r12],
+                    [r20, r21, r22, z + offset * r22],
+                    [0.0, 0.0, 0.0, 1.0],
+                ]
+                for offset in (-self._tool_load.com_s_m[2], self._com_to_tip)
+            ]
+        )
+        poses.setflags(write=False)
+        self._arrays["g_ws"], self._arrays["g_wt"] = poses[0], poses[1]
+        return poses[0]
+
     def sensor_pose(self) -> Array:
         """``g_ws`` (4x4): pose of the sensor (tool link) frame on the flange."""
-        return self._memo("g_ws", lambda: self._tool_axis_pose(-self._tool_load.com_s_m[2]))
+        return self._memo("g_ws", self._tool_poses)
 
     def tool_pose(self) -> Array:
         """``g_wt`` (4x4): pose of the tool-tip frame (sensor axes, origin at the tip apex)."""
-        return self._memo("g_wt", lambda: self._tool_axis_pose(self._com_to_tip))
+        pose = self._arrays.get("g_wt")
+        if pose is None:
+            self._tool_poses()
+            pose = self._arrays["g_wt"]
+        return pose
 
     def tool_twist(self) -> Array:
         """Twist ``[v; ω]`` (6,) of the tool tip, world frame (m/s, rad/s), from the simulator's
@@ -750,7 +772,10 @@ class ArmWorld(BulletWorld):
 
     def tool_jacobian(self) -> Array:
         """``J`` (6 x 7): ``[v; ω] = J q̇`` of the tool tip, world frame."""
-        return self._memo("J", lambda: self._jacobian_at(self._joint_lists()[0]))
+        J = self._arrays.get("J")
+        if J is None:
+            J = self._jacobians()
+        return J
 
     def jdot_qdot(self) -> Array:
         """``J̇ q̇`` (6,): the tip's acceleration ``[a; α]`` at ``q̈ = 0`` (world, m/s², rad/s²).
@@ -759,25 +784,34 @@ class ArmWorld(BulletWorld):
         ``ε |q̇|_∞ = 1e-5 rad`` (truncation and round-off both near 1e-10 |q̇|²); two extra
         ``calculateJacobian`` calls. PyBullet's own Jacobian ignores the velocities it is given.
         """
+        jdqd = self._arrays.get("jdqd")
+        if jdqd is None:
+            self._jacobians()
+            jdqd = self._arrays["jdqd"]
+        return jdqd
 
-        def compute() -> Array:
-            q, qd = self._joint_lists()
-            speed = max(map(abs, qd))
-            if speed == 0.0:
-                return np.zeros(6)
+    def _jacobians(self) -> Array:
+        """``J`` and ``J̇ q̇`` together (a controller reads both every tick), cached; ``J``."""
+        q, qd = self._joint_lists()
+        zeros = self._zeros
+        speed = max(map(abs, qd))
+        if speed == 0.0:
+            J = self._jacobian_at(q)
+            jdqd = np.zeros(6)
+        else:
             eps = 1e-5 / speed
             qp = [a + eps * b for a, b in zip(q, qd, strict=True)]
             qm = [a - eps * b for a, b in zip(q, qd, strict=True)]
-            zeros = self._zeros
-            # both Jacobians in one array: [J(q + ε q̇), J(q - ε q̇)]
-            J_pm = self._to_world_axes(
-                np.array(
-                    [self._jacobian(qp, zeros, zeros), self._jacobian(qm, zeros, zeros)]
-                ).reshape(2, 6, DOF)
+            # one array: J(q), J(q + ε q̇), J(q - ε q̇)
+            Js = self._to_world_axes(
+                np.array([self._jacobian(x, zeros, zeros) for x in (q, qp, qm)]).reshape(3, 6, DOF)
             )
-            return (J_pm[0] - J_pm[1]) @ self.joint_velocities() / (2.0 * eps)
-
-        return self._memo("jdqd", compute)
+            J = Js[0]
+            jdqd = (Js[1] - Js[2]) @ self.joint_velocities() / (2.0 * eps)
+        J.setflags(write=False)
+        jdqd.setflags(write=False)
+        self._arrays["J"], self._arrays["jdqd"] = J, jdqd
+        return J
 
     def mass_matrix(self) -> Array:
         """Joint-space inertia ``M(q)`` (7 x 7, kg·m²), tool included."""

@@ -260,25 +260,35 @@ def test_frames_are_fused_at_the_camera_rate_on_its_grid() -> None:
     np.testing.assert_array_equal(cmds[-1].g_wo, G_WO)
 
 
-def test_the_tick_before_a_frame_prepares_its_prediction_without_changing_the_result() -> None:
+def test_the_filter_work_spread_around_a_frame_does_not_change_the_result() -> None:
     arm = FakeArm(tip=(0.55, 0.0, 0.1999))
     arm.contact_wrench = np.array([0.0, 0.0, 20.0, 0.0, 0.0, 0.0])  # contact rows fused too
-    prepared = controller(arm, estimator="fused")
+    spread = controller(arm, estimator="fused")
     plain = controller(arm, estimator="fused")
-    plain.estimate.prepare = lambda t_s: False  # type: ignore[method-assign]
+    plain.estimate.work_ahead = lambda t_s, dt_s: False  # type: ignore[method-assign]
     ref = hold_reference(arm)
-    pending_after: list[int] = []
+    predicted, linearized, covariance_due = [], [], []
     for k in range(120):
-        a, b = prepared.step(k * DT, arm, ref), plain.step(k * DT, arm, ref)
+        a, b = spread.step(k * DT, arm, ref), plain.step(k * DT, arm, ref)
         assert a.ekf_updated == b.ekf_updated
         np.testing.assert_allclose(a.g_wo, b.g_wo, rtol=0.0, atol=1e-14)
         np.testing.assert_allclose(a.tau, b.tau, rtol=1e-12, atol=1e-12)
-        assert prepared.ekf is not None
-        if prepared.ekf._pending is not None:
-            pending_after.append(k)
-    # frames at ticks 0, 39, 77 and 116 (0, 38.5, 76.9, 115.4 ms): prepared the tick before,
-    # except the first (nothing to predict from)
-    assert pending_after == [38, 76, 115]
+        ekf = spread.ekf
+        assert ekf is not None
+        if ekf._pending is not None:
+            predicted.append(k)
+            if ekf._pending.linearization is not None:
+                linearized.append(k)
+        if ekf._covariance_job is not None:
+            covariance_due.append(k)
+    assert spread.ekf is not None and plain.ekf is not None
+    np.testing.assert_allclose(spread.ekf.covariance, plain.ekf.covariance, rtol=1e-12, atol=0)
+    # frames at ticks 0, 39, 77 and 116 (0, 38.5, 76.9, 115.4 ms): predicted two ticks before,
+    # linearised the tick before (except the first: nothing to predict from); each update's
+    # covariance is left for the tick after it
+    assert predicted == [37, 38, 75, 76, 114, 115]
+    assert linearized == [38, 76, 115]
+    assert covariance_due == [0, 39, 77, 116]
 
 
 def test_a_non_finite_world_reading_is_reported_by_name() -> None:
