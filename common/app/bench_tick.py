@@ -55,9 +55,12 @@ _ARM_READS = (
     "link_capsules",
 )
 _ARM_PARTS = {
-    "ekf": [("controller.estimate", m) for m in ("update", "prepare", "smooth")],
+    "ekf": [("controller.estimate", m) for m in ("update", "work_ahead", "smooth")],
     "avoidance": [("controller.avoidance", "step")],
-    "interaction_control": [("controller.impedance", "step"), ("controller.motion", "torque")],
+    "interaction_control": [
+        ("controller.impedance", "step"),
+        ("controller.motion", "torque_unchecked"),
+    ],
     "sensing": [("world", m) for m in _ARM_READS],
     "physics": [("world", "step"), ("world", "set_joint_torques")],
     "arm_controller": [("controller", "step")],
