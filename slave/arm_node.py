@@ -218,6 +218,7 @@ class ArmSlaveNode(EndpointNode):
         w.settle()
         self._t0_s = w.time_s  # node time starts after that settling step
         g_wo0 = w.surface_pose()  # the setup's nominal surface pose: the EKF's prior
+        self._surface_true = (_rotation_rows(g_wo0), tuple(g_wo0[:3, 3].tolist()))
         rng = np.random.default_rng([run.seed, 3])
         self.controller = ArmController(
             arm_controller_spec(scenario), ArmSensingInfo.from_sensing(w), g_wo0, rng
@@ -340,35 +341,36 @@ class ArmSlaveNode(EndpointNode):
         return self.endpoint.message(t, own, self._external)
 
     def _row(self, t: float, own: RobotState, cmd: ArmCommand) -> dict[str, object]:
-        w = self.world
-        g_true = w.surface_pose()
-        n_true, o_true = g_true[:3, 2], g_true[:3, 3]
-        tool = w.tool_pose()[:3, 3]
-        q_true = self._q0 + self._scale * (
-            R_MAP @ (g_true[:3, :3].T @ (tool - o_true) - self._home_o)
-        )
-        n_est, o_est = cmd.g_wo[:3, 2], cmd.g_wo[:3, 3]
+        R_true, (ox, oy, oz) = self._surface_true  # the surface is static
+        nx, ny, nz = R_true[0][2], R_true[1][2], R_true[2][2]
+        tool = self.world.tool_pose()[:3, 3].tolist()
+        px, py, pz = _transpose_apply(R_true, tool[0] - ox, tool[1] - oy, tool[2] - oz)
+        hx, hy, hz = self._home_o.tolist()
+        dx, dy, dz = _apply(_R_MAP, px - hx, py - hy, pz - hz)
+        (q0x, q0y, q0z), s = self._q0.tolist(), self._scale
+        (_, _, ex, ox_est), (_, _, ey, oy_est), (_, _, ez, oz_est), _ = cmd.g_wo.tolist()
+        fx, fy, fz, mx, my, mz = cmd.h_w.tolist()
+        cos_normal = ex * nx + ey * ny + ez * nz
         av = cmd.avoidance
+        ekf = self.controller.ekf
         return {
             "t": t,
             "wall": self._wall(),
             "p_co": own.p_co.tolist(),
             "zeta_co": own.zeta_co.tolist(),
-            "p_co_true": (-q_true).tolist(),
+            "p_co_true": [-(q0x + s * dx), -(q0y + s * dy), -(q0z + s * dz)],
             "zeta_co_true": self._zeta.tolist(),
             "f_ext": self._external.force.tolist(),
             "tau_ext": [0.0, 0.0, 0.0],
-            "n_features": self.controller.ekf.innovation_stats.features_used
-            if self.controller.ekf is not None
-            else 0,
-            "tool_p_w": tool.tolist(),
+            "n_features": ekf.innovation_stats.features_used if ekf is not None else 0,
+            "tool_p_w": tool,
             "compliant_p_w": cmd.compliant.p.tolist(),
-            "f_contact_w": cmd.h_w[:3].tolist(),
-            "m_contact_w": cmd.h_w[3:].tolist(),
-            "normal_force_n": float(cmd.h_w[:3] @ n_true),
+            "f_contact_w": [fx, fy, fz],
+            "m_contact_w": [mx, my, mz],
+            "normal_force_n": fx * nx + fy * ny + fz * nz,
             "in_contact": int(cmd.in_contact),
-            "surface_offset_err_m": float(n_true @ (o_est - o_true)),
-            "surface_normal_err_rad": float(math.acos(max(-1.0, min(1.0, float(n_est @ n_true))))),
+            "surface_offset_err_m": nx * (ox_est - ox) + ny * (oy_est - oy) + nz * (oz_est - oz),
+            "surface_normal_err_rad": math.acos(max(-1.0, min(1.0, cos_normal))),
             "human_distance_m": av.min_distance_m,
             "avoidance_active": int(av.active),
             "human_stale": int(self.human.stale(self._wall())),

@@ -46,6 +46,7 @@ the Jacobian in base axes; both are handled here and checked by finite differenc
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import tempfile
 from collections.abc import Callable, Sequence
@@ -82,6 +83,7 @@ with silenced_c_output():  # PyBullet prints a build banner when imported
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
+_flat = itertools.chain.from_iterable  # PyBullet's nested tuples, row-major, into np.fromiter
 
 
 ROBOTS = ("kuka_iiwa",)
@@ -803,9 +805,8 @@ class ArmWorld(BulletWorld):
             qp = [a + eps * b for a, b in zip(q, qd, strict=True)]
             qm = [a - eps * b for a, b in zip(q, qd, strict=True)]
             # one array: J(q), J(q + ε q̇), J(q - ε q̇)
-            Js = self._to_world_axes(
-                np.array([self._jacobian(x, zeros, zeros) for x in (q, qp, qm)]).reshape(3, 6, DOF)
-            )
+            rows = _flat(_flat(_flat(self._jacobian(x, zeros, zeros) for x in (q, qp, qm))))
+            Js = self._to_world_axes(np.fromiter(rows, float, 3 * 6 * DOF).reshape(3, 6, DOF))
             J = Js[0]
             jdqd = (Js[1] - Js[2]) @ self.joint_velocities() / (2.0 * eps)
         J.setflags(write=False)
@@ -815,7 +816,12 @@ class ArmWorld(BulletWorld):
 
     def mass_matrix(self) -> Array:
         """Joint-space inertia ``M(q)`` (7 x 7, kg·m²), tool included."""
-        return self._memo("M", lambda: np.array(self._mass(self._joint_lists()[0])))
+        return self._memo(
+            "M",
+            lambda: np.fromiter(
+                _flat(self._mass(self._joint_lists()[0])), float, DOF * DOF
+            ).reshape(DOF, DOF),
+        )
 
     def bias_torques(self) -> Array:
         """``n(q, q̇)`` (7,), N·m: gravity + Coriolis + centrifugal torques, i.e. the inverse
