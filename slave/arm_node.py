@@ -43,6 +43,7 @@ from zenoh_teleop.common.arm.controller import (
     ArmControllerSpec,
     ArmSensing,
     ArmSensingInfo,
+    PlanFrame,
 )
 from zenoh_teleop.common.arm.ft_sensor import FtNoise
 from zenoh_teleop.common.arm.human_stream import HumanInput
@@ -54,7 +55,7 @@ from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import ConfigError, Scenario
 from zenoh_teleop.common.math.geometry import Array, rotx
-from zenoh_teleop.common.math.quaternion import quat_from_matrix
+from zenoh_teleop.common.math.quaternion import Rows3x3, quat_from_matrix
 from zenoh_teleop.common.math.sampling import DueGate
 from zenoh_teleop.common.node.base import (
     CameraSnapshot,
@@ -84,6 +85,11 @@ def _rotation_rows(g: Array) -> Rows3:
     """The rotation of a 4x4 pose as three row tuples of floats."""
     (r00, r01, r02, _), (r10, r11, r12, _), (r20, r21, r22, _), _ = g.tolist()
     return (r00, r01, r02), (r10, r11, r12), (r20, r21, r22)
+
+
+def _rows3(R: Rows3x3) -> Rows3:
+    """A row-major 3x3 as three row tuples."""
+    return R[0:3], R[3:6], R[6:9]
 
 
 def _apply(R: Rows3, x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -229,7 +235,7 @@ class ArmSlaveNode(EndpointNode):
         self.human = HumanInput()
         self.counters = NodeCounters()
         self.camera_snapshots: list[CameraSnapshot] = []
-        self._own = self._channel_state(self.controller.estimate.g_plan, None)
+        self._own = self._channel_state(self.controller.estimate.plan, None)
         M_p, M_o = arm.M_p, arm.M_o
         self.endpoint = CouplingEndpoint(
             "slave",
@@ -290,14 +296,15 @@ class ArmSlaveNode(EndpointNode):
             )
         )
 
-    def _channel_state(self, g_wo: Array, cmd: ArmCommand | None) -> RobotState:
-        """Channel coordinates of the compliant frame (the home pose before the first tick):
-        ``q = q_0 + s R_map (R_ow (p_c - o) - p_home)``, ``q̇ = s R_map R_ow v_c``."""
-        R_wo = _rotation_rows(g_wo)
+    def _channel_state(self, plan: PlanFrame, cmd: ArmCommand | None) -> RobotState:
+        """Channel coordinates of the compliant frame in the ``plan``'s object frame (the home
+        pose before the first tick): ``q = q_0 + s R_map (R_ow (p_c - o) - p_home)``,
+        ``q̇ = s R_map R_ow v_c``."""
+        R_wo = _rows3(plan.R)
         if cmd is None:
             (px, py, pz), (vx, vy, vz) = self._home_o.tolist(), (0.0, 0.0, 0.0)
         else:
-            (cx, cy, cz), (ox, oy, oz) = cmd.compliant.p.tolist(), g_wo[:3, 3].tolist()
+            (cx, cy, cz), (ox, oy, oz) = cmd.compliant.p.tolist(), plan.o
             px, py, pz = _transpose_apply(R_wo, cx - ox, cy - oy, cz - oz)
             vx, vy, vz = _transpose_apply(R_wo, *cmd.compliant.v.tolist())
         s = self._scale
@@ -315,7 +322,7 @@ class ArmSlaveNode(EndpointNode):
         t = self.t_s
         own = self._own
         control = self.endpoint.control(own, self.dt_s)
-        R_wo = _rotation_rows(self.controller.estimate.g_plan)  # the plan's, before this step
+        R_wo = _rows3(self.controller.estimate.plan.R)  # the plan's, before this step
         s = self._scale
         # f_w = s R_wo R_mapᵀ f_q
         fx, fy, fz = _apply(R_wo, *_transpose_apply(_R_MAP, *_floats3(control.force)))
@@ -333,7 +340,7 @@ class ArmSlaveNode(EndpointNode):
         # f_q = R_map R_ow h / s
         hx, hy, hz = _apply(_R_MAP, *_transpose_apply(R_wo, *cmd.h_w[:3].tolist()))
         self._external = Wrench(_channel_vector((hx / s, hy / s, hz / s)), _ZEROS)
-        self._own = self._channel_state(cmd.g_wo_plan, cmd)
+        self._own = self._channel_state(cmd.plan, cmd)
         self.endpoint.check_stability(t, own)
         if self._telemetry is not None and t + 1e-9 >= self._next_row_s:
             self._next_row_s += self.telemetry_period_s

@@ -71,6 +71,7 @@ Pure: numpy (and SciPy's LAPACK through the filter and the motion loop); no simu
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -113,6 +114,9 @@ from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import in_range, is_finite_real, range_text
 from zenoh_teleop.common.math.geometry import Array, cross
 from zenoh_teleop.common.math.quaternion import (
+    Quat,
+    Rows3x3,
+    Vec3,
     quat_from_matrix,
     quat_multiply_tuple,
     quat_rotation_tuple,
@@ -369,9 +373,37 @@ class ContactWrench:
         )  # fmt: skip
 
 
-def _rotate_rows(R: Array, vectors: Sequence[Array]) -> list[list[float]]:
-    """``R v`` for each 3-vector ``v``, on floats (rows of the result)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+@dataclass(frozen=True, eq=False)
+class PlanFrame:
+    """The smoothed object estimate a plan is mapped through, on floats: rotation ``R_wo``
+    (rows), origin ``o`` (m, world) and unit quaternion ``q_wo``; :attr:`g` is its 4x4 pose."""
+
+    R: Rows3x3
+    o: Vec3
+    q: Quat
+
+    @classmethod
+    def of_pose(cls, g: Array, q: Array) -> PlanFrame:
+        """From a pose (4x4) and its rotation's quaternion."""
+        (r00, r01, r02, ox), (r10, r11, r12, oy), (r20, r21, r22, oz), _ = g.tolist()
+        qw, qx, qy, qz = q.tolist()
+        return cls((r00, r01, r02, r10, r11, r12, r20, r21, r22), (ox, oy, oz), (qw, qx, qy, qz))
+
+    @functools.cached_property
+    def g(self) -> Array:
+        """``g_wo`` (4x4, read-only)."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self.R
+        ox, oy, oz = self.o
+        g = np.array(
+            [[r00, r01, r02, ox], [r10, r11, r12, oy], [r20, r21, r22, oz], [0.0, 0.0, 0.0, 1.0]]
+        )
+        g.setflags(write=False)
+        return g
+
+
+def _rotate_rows(R: Rows3x3, vectors: Sequence[Array]) -> list[list[float]]:
+    """``R v`` for each 3-vector ``v`` (``R`` row-major), on floats (rows of the result)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
     out = []
     for v in vectors:
         x, y, z = v.tolist()
@@ -381,19 +413,16 @@ def _rotate_rows(R: Array, vectors: Sequence[Array]) -> list[list[float]]:
     return out
 
 
-def object_to_world(state_o: FrameState, g_wo: Array, q_wo: Array | None = None) -> FrameState:
-    """A frame given in the (static) object frame, expressed in the world through ``g_wo``
-    (``q_wo``: its rotation's quaternion, if the caller has it)."""
-    R = g_wo[:3, :3]
-    q = quat_from_matrix(R) if q_wo is None else q_wo
-    rows = _rotate_rows(R, (state_o.p, state_o.v, state_o.omega, state_o.a, state_o.alpha))
-    ox, oy, oz = g_wo[:3, 3].tolist()
+def frame_to_world(state_o: FrameState, frame: PlanFrame) -> FrameState:
+    """A frame given in the (static) object frame, expressed in the world through ``frame``."""
+    rows = _rotate_rows(frame.R, (state_o.p, state_o.v, state_o.omega, state_o.a, state_o.alpha))
+    ox, oy, oz = frame.o
     px, py, pz = rows[0]
     rows[0] = [px + ox, py + oy, pz + oz]
     world = np.array(rows)  # one array; each row is a contiguous vector
     return FrameState.unchecked(
         world[0],
-        np.array(unit_tuple(quat_multiply_tuple(q.tolist(), state_o.q.tolist()))),
+        np.array(unit_tuple(quat_multiply_tuple(frame.q, state_o.q.tolist()))),
         world[1],
         world[2],
         world[3],
@@ -401,15 +430,27 @@ def object_to_world(state_o: FrameState, g_wo: Array, q_wo: Array | None = None)
     )
 
 
-def plan_to_world(plan: ObjectFramePlan, t_s: float, g_wo: Array, q_wo: Array) -> FrameState:
-    """``plan.sample(t_s, g_wo)`` for a caller that has ``q_wo`` (no matrix logarithm)."""
+def plan_sample_to_world(plan: ObjectFramePlan, t_s: float, frame: PlanFrame) -> FrameState:
+    """``plan.sample(t_s, g_wo)`` with ``g_wo`` = ``frame`` (no matrix logarithm)."""
     p, v, a = plan.path.sample(t_s)
-    rows = _rotate_rows(g_wo[:3, :3], (np.asarray(p), np.asarray(v), np.asarray(a)))
-    ox, oy, oz = g_wo[:3, 3].tolist()
+    rows = _rotate_rows(frame.R, (np.asarray(p), np.asarray(v), np.asarray(a)))
+    ox, oy, oz = frame.o
     px, py, pz = rows[0]
     world = np.array([[px + ox, py + oy, pz + oz], rows[1], rows[2], _ZERO3])
-    q = np.array(unit_tuple(quat_multiply_tuple(q_wo.tolist(), plan.q_ot.tolist())))
+    q = np.array(unit_tuple(quat_multiply_tuple(frame.q, plan.q_ot.tolist())))
     return FrameState.unchecked(world[0], q, world[1], world[3], world[2], world[3])
+
+
+def object_to_world(state_o: FrameState, g_wo: Array, q_wo: Array | None = None) -> FrameState:
+    """A frame given in the (static) object frame, expressed in the world through ``g_wo``
+    (``q_wo``: its rotation's quaternion, if the caller has it)."""
+    q = quat_from_matrix(g_wo[:3, :3]) if q_wo is None else q_wo
+    return frame_to_world(state_o, PlanFrame.of_pose(g_wo, q))
+
+
+def plan_to_world(plan: ObjectFramePlan, t_s: float, g_wo: Array, q_wo: Array) -> FrameState:
+    """``plan.sample(t_s, g_wo)`` for a caller that has ``q_wo`` (no matrix logarithm)."""
+    return plan_sample_to_world(plan, t_s, PlanFrame.of_pose(g_wo, q_wo))
 
 
 class ContactDetector:
@@ -456,10 +497,7 @@ class ObjectEstimate:
         self._g_wo = pose_from_state(w0)  # re-orthonormalised
         self._g_wo.setflags(write=False)  # handed out in every command
         self._q_wo = unit(w0[3:7])
-        self._p_plan = self._g_wo[:3, 3].copy()
-        self._q_plan = self._q_wo.copy()
-        self._g_plan = self._g_wo.copy()
-        self._g_plan.setflags(write=False)
+        self._plan = PlanFrame.of_pose(self._g_wo, self._q_wo)
         self._settled = True  # the planning copy equals the estimate
         self._period = 1.0 / spec.camera_hz
         self._t_next = -math.inf
@@ -472,14 +510,19 @@ class ObjectEstimate:
         return self._g_wo
 
     @property
+    def plan(self) -> PlanFrame:
+        """Smoothed estimate the plan is mapped through."""
+        return self._plan
+
+    @property
     def g_plan(self) -> Array:
         """Smoothed estimate the plan is mapped through (4x4)."""
-        return self._g_plan
+        return self._plan.g
 
     @property
     def q_plan(self) -> Array:
         """Unit quaternion of :attr:`g_plan`'s rotation."""
-        return self._q_plan
+        return np.array(self._plan.q)
 
     def due(self, t_s: float) -> bool:
         """True when a camera frame is due at ``t_s``."""
@@ -545,11 +588,11 @@ class ObjectEstimate:
         alpha = 1.0 if tau <= 0.0 else min(1.0, dt_s / tau)
         # on floats: this runs every tick between camera frames
         tw, tx, ty, tz = self._q_wo.tolist()
-        qw, qx, qy, qz = self._q_plan.tolist()
+        qw, qx, qy, qz = self._plan.q
         if tw * qw + tx * qx + ty * qy + tz * qz < 0.0:
             tw, tx, ty, tz = -tw, -tx, -ty, -tz
         ox, oy, oz = self._g_wo[:3, 3].tolist()
-        px, py, pz = self._p_plan.tolist()
+        px, py, pz = self._plan.o
         px, py, pz = px + alpha * (ox - px), py + alpha * (oy - py), pz + alpha * (oz - pz)
         q = unit_tuple(
             (qw + alpha * (tw - qw), qx + alpha * (tx - qx), qy + alpha * (ty - qy),
@@ -562,13 +605,7 @@ class ObjectEstimate:
         if dp2 < 1e-24 and dq2 < 1e-24:
             px, py, pz, q = ox, oy, oz, (tw, tx, ty, tz)
             self._settled = True
-        self._p_plan = np.array([px, py, pz])
-        self._q_plan = np.array(q)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(q)
-        self._g_plan = np.array(
-            [[r00, r01, r02, px], [r10, r11, r12, py], [r20, r21, r22, pz], [0.0, 0.0, 0.0, 1.0]]
-        )
-        self._g_plan.setflags(write=False)
+        self._plan = PlanFrame(quat_rotation_tuple(q), (px, py, pz), q)
 
 
 @dataclass(frozen=True, eq=False)
@@ -667,10 +704,10 @@ class ArmCommand:
     ``tau`` (7,) N·m to hold over the next physics step; ``planned`` the reference frame
     (avoidance offset included) and ``compliant`` the impedance's compliant frame; ``h_w`` the
     compensated contact wrench (env on tool, about the tip); ``in_contact``; ``g_wo`` the latest
-    object estimate and ``g_wo_plan`` its smoothed copy the plan used; ``avoidance``;
-    ``hybrid_weight`` (0 = impedance torque, 1 = hybrid); ``ekf_updated``; ``step_us`` (this
-    step's compute time) and ``ekf_us`` (None without a frame: the filter's work since the
-    previous frame, spread over the ticks around the frames by
+    object estimate and ``plan`` its smoothed copy the plan used (:attr:`g_wo_plan` as 4x4);
+    ``avoidance``; ``hybrid_weight`` (0 = impedance torque, 1 = hybrid); ``ekf_updated``;
+    ``step_us`` (this step's compute time) and ``ekf_us`` (None without a frame: the filter's
+    work since the previous frame, spread over the ticks around the frames by
     :meth:`ObjectEstimate.work_ahead`: this frame's prediction, linearisation and update and
     the previous update's covariance).
     """
@@ -681,12 +718,17 @@ class ArmCommand:
     h_w: Array
     in_contact: bool
     g_wo: Array
-    g_wo_plan: Array
+    plan: PlanFrame
     avoidance: AvoidanceInfo
     hybrid_weight: float
     ekf_updated: bool
     step_us: float
     ekf_us: float | None
+
+    @property
+    def g_wo_plan(self) -> Array:
+        """The smoothed estimate the plan used (4x4)."""
+        return self.plan.g
 
 
 Reference = ObjectFramePlan | FrameState
@@ -736,11 +778,11 @@ class ArmController:
         return self.estimate.ekf
 
     def _planned(self, t_s: float, reference: Reference) -> FrameState:
-        g, q = self.estimate.g_plan, self.estimate.q_plan
+        frame = self.estimate.plan
         if isinstance(reference, ObjectFramePlan):
-            return plan_to_world(reference, t_s, g, q)
+            return plan_sample_to_world(reference, t_s, frame)
         if isinstance(reference, FrameState):
-            return object_to_world(reference, g, q)
+            return frame_to_world(reference, frame)
         raise ArmControllerError(
             f"reference={reference!r}: must be an ObjectFramePlan or a FrameState (object frame)"
         )
@@ -790,7 +832,7 @@ class ArmController:
             ekf_us = (self._timer() - t_e) * 1e-3 + self._prepare_us
             self._prepare_us = 0.0
         est.smooth(dt)
-        g_plan = est.g_plan
+        plan = est.plan
 
         J = world.tool_jacobian()
         qdot = world.joint_velocities()
@@ -813,7 +855,7 @@ class ArmController:
         tau = self.motion.torque_unchecked(compliant, arm, qdot_ref, h_w)
 
         if spec.law == "hybrid":
-            tau = self._blend_hybrid(dt, tau, in_contact, planned, arm, h_w, g_plan, qdot_ref)
+            tau = self._blend_hybrid(dt, tau, in_contact, planned, arm, h_w, plan.g, qdot_ref)
         if not all_finite(tau):
             ArmState(qdot, B, J, jdot_qdot, n, g_wt[:3, 3], q_t)  # names a bad world reading
             raise ArmControllerError(f"tau={tau!r}: the control law gave a non-finite torque")
@@ -833,7 +875,7 @@ class ArmController:
             h_w=h_w,
             in_contact=in_contact,
             g_wo=est.g_wo,
-            g_wo_plan=g_plan,
+            plan=plan,
             avoidance=av_info,
             hybrid_weight=self._hybrid_weight,
             ekf_updated=ekf_us is not None,
