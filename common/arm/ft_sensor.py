@@ -83,14 +83,18 @@ class FtNoise:
 
     def apply(self, wrench: Array, rng: np.random.Generator) -> Array:
         """``wrench + bias + noise`` (6,). Draws 6 normals from ``rng`` only if a std is > 0."""
-        return self.apply_unchecked(_vector("wrench", wrench, 6), rng)
-
-    def apply_unchecked(self, wrench: Array, rng: np.random.Generator) -> Array:
-        """:meth:`apply` for a finite float (6,) array (a simulator's reading, every tick)."""
-        h: Array = wrench + self._bias
+        h = _vector("wrench", wrench, 6) + self._bias
         if self._std is not None:
             h += self._std * rng.standard_normal(6)
         return h
+
+    def sample(self, wrench: Sequence[float], rng: np.random.Generator) -> list[float]:
+        """:meth:`apply` on 6 floats, unchecked (a simulator's reading, every tick)."""
+        if self._std is None:
+            return [w + b for w, b in zip(wrench, self.bias, strict=True)]
+        noise = rng.standard_normal(6).tolist()
+        stds = (self.force_std_n,) * 3 + (self.torque_std_nm,) * 3
+        return [(w + b) + s * n for w, b, s, n in zip(wrench, self.bias, stds, noise, strict=True)]
 
     @functools.cached_property
     def _bias(self) -> Array:

@@ -822,9 +822,10 @@ class ObjectPoseEkf:
         q = w[3:7].tolist()
         if not q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] > 1e-18:
             return None
-        u, T_q = _normalisation(q)
-        w[3:7] = u
-        self._covariance_job = _CovarianceUpdate(P, K, H7, r, T_q)
+        qw, qx, qy, qz = q
+        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)  # as in _normalisation
+        w[3:7] = (qw / norm, qx / norm, qy / norm, qz / norm)
+        self._covariance_job = _CovarianceUpdate(P, K, H7, r, q)
         self._w = w
         self._linearization = None
         return nis
@@ -839,7 +840,8 @@ class ObjectPoseEkf:
         job, self._covariance_job = self._covariance_job, None
         if job is None:
             return False
-        K, H7, T_q = job.K, job.H7, job.T_q
+        K, H7 = job.K, job.H7
+        _, T_q = _normalisation(job.q)
         A = _I13.copy()
         A[:, :POSE_DIM] -= K @ H7
         A[3:7] = T_q @ A[3:7]
@@ -859,13 +861,13 @@ class ObjectPoseEkf:
 class _CovarianceUpdate:
     """What :meth:`ObjectPoseEkf.finish_update` needs of an update: the covariance before it,
     the gain ``K`` (13, m), the Jacobian ``H`` (m, 7), the noise diagonal ``r`` (m,) and the
-    quaternion normalisation's Jacobian ``T_q`` (4, 4)."""
+    updated quaternion before its normalisation ``q`` (4)."""
 
     P: Array
     K: Array
     H7: Array
     r: Array
-    T_q: Array
+    q: Sequence[float]
 
 
 @dataclass(frozen=True, eq=False)

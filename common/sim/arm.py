@@ -409,6 +409,7 @@ class ArmWorld(BulletWorld):
         self._arrays: dict[str, Array] = {}  # per-state cache, cleared by step and reset
         self._qlists: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._com: tuple[Vec3, Rows3x3] | None = None
+        self._ft: list[float] | None = None  # ft_exact of this step, floats
         self._com_to_tip = spec.tool.length_m - spec.tool.com_m  # along z_s (m)
         self._tau = [0.0] * DOF
         super().__init__(spec.physics_hz)
@@ -616,6 +617,7 @@ class ArmWorld(BulletWorld):
         self._arrays.clear()
         self._qlists = None
         self._com = None
+        self._ft = None
 
     def _memo(self, key: str, compute: Callable[[], Array]) -> Array:
         """The cached read-only result of ``compute`` for the current state."""
@@ -663,8 +665,10 @@ class ArmWorld(BulletWorld):
             self._client.resetJointState(self._robot_id, joint, qi, qdi)
         keep: tuple[str, ...] = ("ft_exact", "ft_raw")
         ft = {key: self._arrays[key] for key in keep if key in self._arrays}
+        ft_floats = self._ft
         self._invalidate()
         self._arrays.update(ft)
+        self._ft = ft_floats
 
     def set_joint_torques(self, tau: Sequence[float] | Array) -> None:
         """Hold joint torques ``tau`` (7,), N·m, applied at every physics step until changed."""
@@ -721,17 +725,17 @@ class ArmWorld(BulletWorld):
     def _tool_poses(self) -> Array:
         """``g_ws`` and ``g_wt`` (each read-only) from one centre-of-mass read; ``g_ws``."""
         (x, y, z), (r00, r01, r02, r10, r11, r12, r20, r21, r22) = self._tool_com_frame()
-        poses = np.array(
-            [
-                [
-                    [r00, r01, r02, x + offset * r02],
-                    [r10, r11, r12, y + offset * r12],
-                    [r20, r21, r22, z + offset * r22],
-                    [0.0, 0.0, 0.0, 1.0],
-                ]
-                for offset in (-self._tool_load.com_s_m[2], self._com_to_tip)
-            ]
-        )
+        a, b = -self._tool_load.com_s_m[2], self._com_to_tip  # sensor and tip along z_s
+        poses = np.fromiter(
+            (
+                r00, r01, r02, x + a * r02, r10, r11, r12, y + a * r12,
+                r20, r21, r22, z + a * r22, 0.0, 0.0, 0.0, 1.0,
+                r00, r01, r02, x + b * r02, r10, r11, r12, y + b * r12,
+                r20, r21, r22, z + b * r22, 0.0, 0.0, 0.0, 1.0,
+            ),
+            float,
+            32,
+        ).reshape(2, 4, 4)  # fmt: skip
         poses.setflags(write=False)
         self._arrays["g_ws"], self._arrays["g_wt"] = poses[0], poses[1]
         return poses[0]
@@ -838,21 +842,25 @@ class ArmWorld(BulletWorld):
         """Noise- and bias-free sensor reading (6,) of the last step (zero before the first):
         the wrench the tool exerts on the sensor, sensor frame, moment about the sensor origin."""
 
-        def compute() -> Array:
+        return self._memo("ft_exact", lambda: np.array(self._ft_exact_floats()))
+
+    def _ft_exact_floats(self) -> list[float]:
+        """:meth:`ft_exact` as floats (read once per step)."""
+        if self._ft is None:
             self._check_open()
             # link 7 on the tool, sensor axes, about the tool's centre of mass c = (0, 0, c_z):
             # about the sensor origin its moment is μ + c × f; the sensor feels the opposite
             fx, fy, fz, mx, my, mz = self._sensor_state()[2]
             cz = self._tool_load.com_s_m[2]
-            return np.array([-fx, -fy, -fz, cz * fy - mx, -my - cz * fx, -mz])
-
-        return self._memo("ft_exact", compute)
+            self._ft = [-fx, -fy, -fz, cz * fy - mx, -my - cz * fx, -mz]
+        return self._ft
 
     def ft_raw(self) -> Array:
         """The F/T sensor's sample of the last step (6,): :meth:`ft_exact` plus the spec's bias
         and noise (one draw per step; repeated calls within a step return the same sample)."""
         return self._memo(
-            "ft_raw", lambda: self._spec.ft_noise.apply_unchecked(self.ft_exact(), self._ft_rng)
+            "ft_raw",
+            lambda: np.array(self._spec.ft_noise.sample(self._ft_exact_floats(), self._ft_rng)),
         )
 
     def contact_state(self) -> ContactState:

@@ -164,3 +164,11 @@ def test_contact_normal_rejects_bad_inputs() -> None:
         contact_normal(np.ones(3), -1.0)
     with pytest.raises(FtSensorError, match="force"):
         contact_normal(np.ones(6), 1.0)
+
+
+def test_the_float_sample_is_the_checked_one_to_the_bit() -> None:
+    wrench = np.array([1.0, -2.0, 3.5, 0.1, -0.2, 0.3])
+    for noise in (FtNoise(), FtNoise(0.2, 0.01, bias=(0.1, 0.0, -0.3, 0.0, 0.02, 0.0))):
+        a, b = np.random.default_rng(3), np.random.default_rng(3)
+        for _ in range(5):
+            assert noise.sample(wrench.tolist(), a) == noise.apply(wrench, b).tolist()

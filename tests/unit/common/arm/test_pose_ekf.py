@@ -436,3 +436,25 @@ def test_caller_errors_raise() -> None:
         ekf.predict(-0.01)
     with pytest.raises(PoseEkfError, match="x0"):
         ObjectPoseEkf(PoseEkfSpec(), LANDMARKS, NORMAL_O, CAMERA, G_WC, np.zeros(13))
+
+
+def test_the_work_split_over_ticks_gives_the_same_filter_to_the_bit() -> None:
+    rng = np.random.default_rng(8)
+    ekf, twin = make_filter(5), make_filter(5)
+    f_true = true_features()
+    for k in range(30):
+        dt = 0.038 + 0.001 * (k % 3)
+        ekf.prepare_prediction(dt)  # two ticks before the frame
+        assert ekf.prepare_linearization()  # the tick before
+        ekf.predict(dt)
+        twin.predict(dt)
+        px = f_true + rng.normal(scale=0.5, size=f_true.shape)
+        c = contact_sample(rng, 0.01, 5e-4) if k % 2 else None
+        a, b = ekf.update(px, IDS, c), twin.update(px, IDS, c)
+        # the state is there at once; the covariance after finish_update (or any read of it)
+        assert a == b and np.array_equal(ekf.state, twin.state)
+        if k % 3:
+            assert ekf.finish_update()
+            assert not ekf.finish_update()
+        assert np.array_equal(ekf.covariance, twin.covariance)
+    assert not make_filter(5).prepare_linearization()  # nothing prepared
