@@ -145,14 +145,6 @@ class TaskCommand:
         object.__setattr__(self, "accel", _array("accel", self.accel, (6,)))
         object.__setattr__(self, "wrench", _array("wrench", self.wrench, (6,)))
 
-    @classmethod
-    def unchecked(cls, accel: Array, wrench: Array) -> TaskCommand:
-        """Build without validation, for float (6,) arrays computed from checked inputs."""
-        obj = object.__new__(cls)
-        object.__setattr__(obj, "accel", accel)
-        object.__setattr__(obj, "wrench", wrench)
-        return obj
-
 
 @dataclass(frozen=True)
 class InverseDynamicsConfig:
@@ -279,24 +271,31 @@ def _task_torque(
     arm: ArmState, command: TaskCommand, config: InverseDynamicsConfig, ref: Array | None
 ) -> Array:
     """:func:`task_torque` for a checked ``q̇_ref`` (or None)."""
+    qdd = _joint_acceleration(arm, command.accel - arm.jdot_qdot, config, ref)
+    out: Array = arm.B @ qdd + arm.n + arm.J.T @ command.wrench
+    return out
+
+
+def _joint_acceleration(
+    arm: ArmState, b: Array, config: InverseDynamicsConfig, ref: Array | None
+) -> Array:
+    """``q̈*`` for ``b = a* - J̇q̇`` (module docstring)."""
     # q̈* = J⁺ b + (I - J⁺J) y = y + J⁺ (b - J y) with y = k_null (q̇_ref - q̇): one solve
-    b = command.accel - arm.jdot_qdot
     rows = config.row_mask
     J = arm.J if rows is None else arm.J[rows]
     if rows is not None:
         b = b[rows]
     if config.null_damping > 0.0:
-        y = config.null_damping * (-arm.qdot if ref is None else ref - arm.qdot)
-        qdd = y + _pinv_apply(J, b - J @ y, config)
-    else:
-        qdd = _pinv_apply(J, b, config)
-    out: Array = arm.B @ qdd + arm.n + arm.J.T @ command.wrench
-    return out
+        k = config.null_damping
+        y = arm.qdot * -k if ref is None else k * (ref - arm.qdot)
+        qdd: Array = y + _pinv_apply(J, b - J @ y, config)
+        return qdd
+    return _pinv_apply(J, b, config)
 
 
 def _tracking_accel(
     reference: FrameState, arm: ArmState, gains: TrackingGains, v_offset: Array | None
-) -> Array:
+) -> list[float]:
     """``a_ref + K_D ė + K_P e`` of :func:`tracking_command`, on floats (hot loop)."""
     pcx, pcy, pcz = reference.p.tolist()
     ptx, pty, ptz = arm.p_t.tolist()
@@ -314,14 +313,12 @@ def _tracking_accel(
         twist_ref = [a + b for a, b in zip(twist_ref, v_offset.tolist(), strict=True)]
     twist = (arm.J @ arm.qdot).tolist()
     rate = reference.a.tolist() + reference.alpha.tolist()
-    return np.array(
-        [
-            r + kd * (tr - tw) + kp * ei
-            for r, kd, tr, tw, kp, ei in zip(
-                rate, gains.K_D, twist_ref, twist, gains.K_P, e, strict=True
-            )
-        ]
-    )
+    return [
+        r + kd * (tr - tw) + kp * ei
+        for r, kd, tr, tw, kp, ei in zip(
+            rate, gains.K_D, twist_ref, twist, gains.K_P, e, strict=True
+        )
+    ]
 
 
 def tracking_command(
@@ -336,7 +333,7 @@ def tracking_command(
     ``v_offset`` (6, m/s and rad/s, world) is added to the reference twist (avoidance hook).
     """
     offset = None if v_offset is None else _array("v_offset", v_offset, (6,))
-    accel = _tracking_accel(reference, arm, gains, offset)
+    accel = np.array(_tracking_accel(reference, arm, gains, offset))
     wrench = np.zeros(6) if wrench_measured is None else -_array("wrench", wrench_measured, (6,))
     return TaskCommand(accel=accel, wrench=wrench)
 
@@ -368,5 +365,8 @@ class CartesianMotionController:
         per-tick path of a caller that checks the torque it gets (non-finite in, non-finite
         out)."""
         accel = _tracking_accel(reference, arm, self.gains, None)
+        b = np.array([a - j for a, j in zip(accel, arm.jdot_qdot.tolist(), strict=True)])
         ref = qdot_ref if self.config.null_damping > 0.0 else None
-        return _task_torque(arm, TaskCommand.unchecked(accel, -wrench_measured), self.config, ref)
+        qdd = _joint_acceleration(arm, b, self.config, ref)
+        out: Array = arm.B @ qdd + arm.n - arm.J.T @ wrench_measured  # w* = -h
+        return out
