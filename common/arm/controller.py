@@ -109,7 +109,13 @@ from zenoh_teleop.common.arm.skeleton import (
     joint_velocity_for_repulsion,
     repulsive_velocity,
 )
-from zenoh_teleop.common.arm.trajectory import FrameState, ObjectFramePlan, all_finite, unit
+from zenoh_teleop.common.arm.trajectory import (
+    FrameState,
+    ObjectFramePlan,
+    all_finite,
+    unchecked_instance,
+    unit,
+)
 from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import in_range, is_finite_real, range_text
 from zenoh_teleop.common.math.geometry import Array, cross
@@ -868,7 +874,8 @@ class ArmController:
                 self._prepare_us += (self._timer() - t_p) * 1e-3
 
         step_us = (self._timer() - t0) * 1e-3
-        return ArmCommand(
+        return unchecked_instance(  # every field, as ArmCommand(...) would set them
+            ArmCommand,
             tau=tau,
             planned=planned,
             compliant=compliant,

@@ -52,7 +52,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from zenoh_teleop.common.arm.trajectory import FrameState, all_finite
+from zenoh_teleop.common.arm.trajectory import FrameState, all_finite, unchecked_instance
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array, cross
 from zenoh_teleop.common.math.quaternion import (
@@ -150,10 +150,7 @@ class ImpedanceState:
     @classmethod
     def unchecked(cls, dp: Array, dv: Array, q_dc: Array, dw: Array) -> ImpedanceState:
         """Build without validation: for states computed from validated ones (hot loops)."""
-        obj = object.__new__(cls)
-        for name, value in (("dp", dp), ("dv", dv), ("q_dc", q_dc), ("dw", dw)):
-            object.__setattr__(obj, name, value)
-        return obj
+        return unchecked_instance(cls, dp=dp, dv=dv, q_dc=q_dc, dw=dw)
 
 
 def _finite(name: str, value: object, size: int) -> Array:

@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import lapack
 
-from zenoh_teleop.common.arm.trajectory import FrameState, all_finite, unit
+from zenoh_teleop.common.arm.trajectory import FrameState, all_finite, unchecked_instance, unit
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array
 from zenoh_teleop.common.math.quaternion import (
@@ -116,12 +116,9 @@ class ArmState:
     ) -> ArmState:
         """Build without validation, for float arrays of the right shapes and a unit ``q_t``
         straight from a model or simulator (hot loops; the caller checks the result)."""
-        obj = object.__new__(cls)
-        for name, value in (("qdot", qdot), ("B", B), ("J", J), ("jdot_qdot", jdot_qdot)):
-            object.__setattr__(obj, name, value)
-        for name, value in (("n", n), ("p_t", p_t), ("q_t", q_t)):
-            object.__setattr__(obj, name, value)
-        return obj
+        return unchecked_instance(
+            cls, qdot=qdot, B=B, J=J, jdot_qdot=jdot_qdot, n=n, p_t=p_t, q_t=q_t
+        )
 
     @property
     def dof(self) -> int:

@@ -28,7 +28,7 @@ import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 import numpy as np
 
@@ -37,10 +37,19 @@ from zenoh_teleop.common.math.geometry import Array, make_pose
 from zenoh_teleop.common.math.quaternion import quat_from_matrix, quat_multiply, quat_to_matrix
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_T = TypeVar("_T")
 
 
 class TrajectoryError(ValueError):
     """A trajectory or frame-state argument is out of its allowed range."""
+
+
+def unchecked_instance(cls: type[_T], **fields: object) -> _T:
+    """An instance of the (frozen, slot-less) dataclass ``cls`` with ``fields`` set as given:
+    no ``__init__``, no validation (hot loops, for values computed from checked ones)."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
 
 
 def all_finite(arr: Array) -> bool:
@@ -109,11 +118,7 @@ class FrameState:
         cls, p: Array, q: Array, v: Array, omega: Array, a: Array, alpha: Array
     ) -> FrameState:
         """Build without validation: for results computed from validated inputs (hot loops)."""
-        obj = object.__new__(cls)
-        for name, value in (("p", p), ("q", q), ("v", v), ("omega", omega), ("a", a)):
-            object.__setattr__(obj, name, value)
-        object.__setattr__(obj, "alpha", alpha)
-        return obj
+        return unchecked_instance(cls, p=p, q=q, v=v, omega=omega, a=a, alpha=alpha)
 
     @property
     def R(self) -> Array:

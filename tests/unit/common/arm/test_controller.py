@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from zenoh_teleop.common.arm.controller import (
+    ArmCommand,
     ArmController,
     ArmControllerError,
     ArmControllerSpec,
@@ -518,3 +519,14 @@ def test_teleop_admittance_contact_force_equals_minus_the_extra_wrench(estimator
                 true.append(w.contact_state().normal_force_n)
     assert np.mean(measured) == pytest.approx(push, rel=0.01)
     assert np.mean(true) == pytest.approx(push, rel=0.01)
+
+
+def test_a_command_carries_every_field_and_the_plan_pose() -> None:
+    import dataclasses
+
+    arm = FakeArm()
+    ctl = controller(arm, estimator="fused")
+    cmd = ctl.step(0.0, arm, hold_reference(arm))
+    assert {f.name for f in dataclasses.fields(ArmCommand)} == set(vars(cmd)) - {"g_wo_plan"}
+    np.testing.assert_array_equal(cmd.g_wo_plan, ctl.estimate.g_plan)
+    assert cmd.plan is ctl.estimate.plan
