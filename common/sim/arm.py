@@ -410,6 +410,7 @@ class ArmWorld(BulletWorld):
         self._qlists: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._com: tuple[Vec3, Rows3x3] | None = None
         self._ft: list[float] | None = None  # ft_exact of this step, floats
+        self._sensor_reaction: Sequence[float] | None = None  # read with the joints
         self._com_to_tip = spec.tool.length_m - spec.tool.com_m  # along z_s (m)
         self._tau = [0.0] * DOF
         super().__init__(spec.physics_hz)
@@ -439,11 +440,9 @@ class ArmWorld(BulletWorld):
             pybullet.setJointMotorControlArray, rob, joints, pybullet.TORQUE_CONTROL,
             physicsClientId=cid,
         )  # fmt: skip
+        # the arm's joints and the fixed sensor joint (its reaction is the F/T reading)
         self._joint_states = functools.partial(
-            pybullet.getJointStates, rob, joints, physicsClientId=cid
-        )
-        self._sensor_state = functools.partial(
-            pybullet.getJointState, rob, TOOL_LINK, physicsClientId=cid
+            pybullet.getJointStates, rob, [*joints, TOOL_LINK], physicsClientId=cid
         )
         self._link_state = functools.partial(
             pybullet.getLinkState, rob, TOOL_LINK, computeForwardKinematics=1, physicsClientId=cid
@@ -616,6 +615,7 @@ class ArmWorld(BulletWorld):
     def _invalidate(self) -> None:
         self._arrays.clear()
         self._qlists = None
+        self._sensor_reaction = None
         self._com = None
         self._ft = None
 
@@ -629,12 +629,20 @@ class ArmWorld(BulletWorld):
         return value
 
     def _joint_lists(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """Joint angles and rates of the current state as floats: one PyBullet read per step."""
+        """Joint angles and rates of the current state as floats: one PyBullet read per step
+        (:meth:`_read_joints`)."""
         if self._qlists is None:
-            self._check_open()
-            q, qd, *_ = zip(*self._joint_states(), strict=True)
-            self._qlists = (q, qd)
+            self._read_joints()
+            assert self._qlists is not None
         return self._qlists
+
+    def _read_joints(self) -> None:
+        """The arm's joint angles and rates and the sensor joint's reaction, in one read."""
+        self._check_open()
+        *arm, sensor = self._joint_states()
+        q, qd, *_ = zip(*arm, strict=True)
+        self._qlists = (q, qd)
+        self._sensor_reaction = sensor[2]
 
     def link_positions(self) -> Array:
         """World positions (DOF + 1, 3) of the link frames, base side first (m; for viewers:
@@ -850,7 +858,9 @@ class ArmWorld(BulletWorld):
             self._check_open()
             # link 7 on the tool, sensor axes, about the tool's centre of mass c = (0, 0, c_z):
             # about the sensor origin its moment is μ + c × f; the sensor feels the opposite
-            fx, fy, fz, mx, my, mz = self._sensor_state()[2]
+            if self._sensor_reaction is None:
+                self._read_joints()
+            fx, fy, fz, mx, my, mz = self._sensor_reaction  # type: ignore[misc]
             cz = self._tool_load.com_s_m[2]
             self._ft = [-fx, -fy, -fz, cz * fy - mx, -my - cz * fx, -mz]
         return self._ft
