@@ -67,6 +67,7 @@ from zenoh_teleop.common.math.quaternion import (
     quat_rotation_tuple,
     quat_to_matrix,
     quat_to_xyzw,
+    unit_tuple,
 )
 from zenoh_teleop.common.sim.arm_assets import (
     IIWA_RELATIVE_PATH,
@@ -409,6 +410,7 @@ class ArmWorld(BulletWorld):
         self._arrays: dict[str, Array] = {}  # per-state cache, cleared by step and reset
         self._qlists: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._com: tuple[Vec3, Rows3x3] | None = None
+        self._q_ws: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # with _com
         self._ft: list[float] | None = None  # ft_exact of this step, floats
         self._sensor_reaction: Sequence[float] | None = None  # read with the joints
         self._com_to_tip = spec.tool.length_m - spec.tool.com_m  # along z_s (m)
@@ -715,7 +717,8 @@ class ArmWorld(BulletWorld):
             self._check_open()
             ls = self._link_state()
             x, y, z = ls[0]
-            self._com = ((x, y, z), quat_rotation_tuple(quat_from_xyzw(ls[1])))
+            self._q_ws = quat_from_xyzw(ls[1])
+            self._com = ((x, y, z), quat_rotation_tuple(self._q_ws))
         return self._com
 
     def _tool_axis_pose(self, offset_m: float) -> Array:
@@ -759,6 +762,17 @@ class ArmWorld(BulletWorld):
             self._tool_poses()
             pose = self._arrays["g_wt"]
         return pose
+
+    def tool_quaternion(self) -> Array:
+        """Unit quaternion (scalar first, ``w >= 0``) of the tool's rotation ``R_wt = R_ws``:
+        PyBullet's own, the one :meth:`tool_pose`'s rotation is built from."""
+
+        def compute() -> Array:
+            self._tool_com_frame()
+            w, x, y, z = unit_tuple(self._q_ws)
+            return np.array((w, x, y, z) if w >= 0.0 else (-w, -x, -y, -z))
+
+        return self._memo("q_wt", compute)
 
     def tool_twist(self) -> Array:
         """Twist ``[v; ω]`` (6,) of the tool tip, world frame (m/s, rad/s), from the simulator's

@@ -105,6 +105,9 @@ class FakeArm:
     def tool_pose(self) -> Array:
         return make_pose(R_DOWN, self.tip)
 
+    def tool_quaternion(self) -> Array:
+        return quat_from_matrix(R_DOWN)
+
     def tool_twist(self) -> Array:
         return np.zeros(6)
 

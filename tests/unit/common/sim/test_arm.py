@@ -501,3 +501,16 @@ def test_bad_torques_are_rejected() -> None:
             w.set_joint_torques([0.0] * 6 + [float("nan")])
         with pytest.raises(ValueError, match="steps"):
             w.step(-1)
+
+
+def test_the_tool_quaternion_is_that_of_the_tool_pose() -> None:
+    from zenoh_teleop.common.math.quaternion import quat_from_matrix
+
+    rng = np.random.default_rng(5)
+    with world() as w:
+        for _ in range(5):
+            w.reset_joints(random_joints(rng))
+            w.step()
+            q = w.tool_quaternion()
+            assert q[0] >= 0.0 and abs(float(q @ q) - 1.0) < 1e-15
+            np.testing.assert_allclose(q, quat_from_matrix(w.tool_pose()[:3, :3]), atol=1e-14)
