@@ -304,9 +304,10 @@ class ArmSlaveNode(EndpointNode):
         if cmd is None:
             (px, py, pz), (vx, vy, vz) = self._home_o.tolist(), (0.0, 0.0, 0.0)
         else:
-            (cx, cy, cz), (ox, oy, oz) = cmd.compliant.p.tolist(), plan.o
+            compliant = cmd.compliant.floats
+            (cx, cy, cz), (ox, oy, oz) = compliant.p, plan.o
             px, py, pz = _transpose_apply(R_wo, cx - ox, cy - oy, cz - oz)
-            vx, vy, vz = _transpose_apply(R_wo, *cmd.compliant.v.tolist())
+            vx, vy, vz = _transpose_apply(R_wo, *compliant.v)
         s = self._scale
         hx, hy, hz = self._home_o.tolist()
         dx, dy, dz = _apply(_R_MAP, px - hx, py - hy, pz - hz)

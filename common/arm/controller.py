@@ -110,6 +110,7 @@ from zenoh_teleop.common.arm.skeleton import (
     repulsive_velocity,
 )
 from zenoh_teleop.common.arm.trajectory import (
+    FrameFloats,
     FrameState,
     ObjectFramePlan,
     all_finite,
@@ -408,44 +409,51 @@ class PlanFrame:
         return g
 
 
-def _rotate_rows(R: Rows3x3, vectors: Sequence[Array]) -> list[list[float]]:
-    """``R v`` for each 3-vector ``v`` (``R`` row-major), on floats (rows of the result)."""
+def _rotate(R: Rows3x3, v: Vec3) -> Vec3:
+    """``R v`` on floats (``R`` row-major)."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
-    out = []
-    for v in vectors:
-        x, y, z = v.tolist()
-        out.append(
-            [r00 * x + r01 * y + r02 * z, r10 * x + r11 * y + r12 * z, r20 * x + r21 * y + r22 * z]
-        )
-    return out
+    x, y, z = v
+    return r00 * x + r01 * y + r02 * z, r10 * x + r11 * y + r12 * z, r20 * x + r21 * y + r22 * z
 
 
 def frame_to_world(state_o: FrameState, frame: PlanFrame) -> FrameState:
     """A frame given in the (static) object frame, expressed in the world through ``frame``."""
-    rows = _rotate_rows(frame.R, (state_o.p, state_o.v, state_o.omega, state_o.a, state_o.alpha))
+    f, R = state_o.floats, frame.R
+    px, py, pz = _rotate(R, f.p)
     ox, oy, oz = frame.o
-    px, py, pz = rows[0]
-    rows[0] = [px + ox, py + oy, pz + oz]
-    world = np.array(rows)  # one array; each row is a contiguous vector
-    return FrameState.unchecked(
-        world[0],
-        np.array(unit_tuple(quat_multiply_tuple(frame.q, state_o.q.tolist()))),
-        world[1],
-        world[2],
-        world[3],
-        world[4],
+    return FrameState.of_floats(
+        FrameFloats(
+            (px + ox, py + oy, pz + oz),
+            unit_tuple(quat_multiply_tuple(frame.q, f.q)),
+            _rotate(R, f.v),
+            _rotate(R, f.omega),
+            _rotate(R, f.a),
+            _rotate(R, f.alpha),
+        )
     )
 
 
 def plan_sample_to_world(plan: ObjectFramePlan, t_s: float, frame: PlanFrame) -> FrameState:
     """``plan.sample(t_s, g_wo)`` with ``g_wo`` = ``frame`` (no matrix logarithm)."""
-    p, v, a = plan.path.sample(t_s)
-    rows = _rotate_rows(frame.R, (np.asarray(p), np.asarray(v), np.asarray(a)))
+    p, v, a = (_vec3(x) for x in plan.path.sample(t_s))
+    R = frame.R
+    px, py, pz = _rotate(R, p)
     ox, oy, oz = frame.o
-    px, py, pz = rows[0]
-    world = np.array([[px + ox, py + oy, pz + oz], rows[1], rows[2], _ZERO3])
-    q = np.array(unit_tuple(quat_multiply_tuple(frame.q, plan.q_ot.tolist())))
-    return FrameState.unchecked(world[0], q, world[1], world[3], world[2], world[3])
+    return FrameState.of_floats(
+        FrameFloats(
+            (px + ox, py + oy, pz + oz),
+            unit_tuple(quat_multiply_tuple(frame.q, plan.q_ot.tolist())),
+            _rotate(R, v),
+            _ZERO3,
+            _rotate(R, a),
+            _ZERO3,
+        )
+    )
+
+
+def _vec3(v: Array) -> Vec3:
+    x, y, z = np.asarray(v).tolist()
+    return x, y, z
 
 
 def object_to_world(state_o: FrameState, g_wo: Array, q_wo: Array | None = None) -> FrameState:

@@ -52,7 +52,12 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from zenoh_teleop.common.arm.trajectory import FrameState, all_finite, unchecked_instance
+from zenoh_teleop.common.arm.trajectory import (
+    FrameFloats,
+    FrameState,
+    all_finite,
+    unchecked_instance,
+)
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array, cross
 from zenoh_teleop.common.math.quaternion import (
@@ -269,7 +274,8 @@ class ImpedanceFilter:
 
         # rotation, same scheme on the quaternion; q_dc turns by dw expressed in "d":
         # M_o Δω̇ + D_o Δω + K'_o ε = R_dᵀ μ
-        q_d = planned.q.tolist()
+        d = planned.floats
+        q_d = d.q
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(q_d)
         u0 = r00 * m0 + r10 * m1 + r20 * m2
         u1 = r01 * m0 + r11 * m1 + r21 * m2
@@ -297,24 +303,19 @@ class ImpedanceFilter:
         wx = r00 * w0 + r01 * w1 + r02 * w2
         wy = r10 * w0 + r11 * w1 + r12 * w2
         wz = r20 * w0 + r21 * w1 + r22 * w2
-        (ox, oy, oz), (bx, by, bz) = planned.omega.tolist(), planned.alpha.tolist()
-        (cx, cy, cz), (vdx, vdy, vdz), (adx, ady, adz) = (
-            planned.p.tolist(),
-            planned.v.tolist(),
-            planned.a.tolist(),
-        )
-        rows = np.array(
-            [
-                [cx + px, cy + py, cz + pz],
-                [vdx + vx, vdy + vy, vdz + vz],
-                [ox + wx, oy + wy, oz + wz],
-                [adx + ax, ady + ay, adz + az],
-                [
+        (cx, cy, cz), (vdx, vdy, vdz), (ox, oy, oz) = d.p, d.v, d.omega
+        (adx, ady, adz), (bx, by, bz) = d.a, d.alpha
+        return FrameState.of_floats(
+            FrameFloats(
+                (cx + px, cy + py, cz + pz),
+                unit_tuple(quat_multiply_tuple(q_d, q_dc)),
+                (vdx + vx, vdy + vy, vdz + vz),
+                (ox + wx, oy + wy, oz + wz),
+                (adx + ax, ady + ay, adz + az),
+                (
                     bx + (r00 * a0 + r01 * a1 + r02 * a2) + (oy * wz - oz * wy),
                     by + (r10 * a0 + r11 * a1 + r12 * a2) + (oz * wx - ox * wz),
                     bz + (r20 * a0 + r21 * a1 + r22 * a2) + (ox * wy - oy * wx),
-                ],
-            ]
+                ),
+            )
         )
-        q_c = np.array(unit_tuple(quat_multiply_tuple(q_d, q_dc)))
-        return FrameState.unchecked(rows[0], q_c, rows[1], rows[2], rows[3], rows[4])

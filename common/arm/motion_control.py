@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -294,10 +295,11 @@ def _tracking_accel(
     reference: FrameState, arm: ArmState, gains: TrackingGains, v_offset: Array | None
 ) -> list[float]:
     """``a_ref + K_D ė + K_P e`` of :func:`tracking_command`, on floats (hot loop)."""
-    pcx, pcy, pcz = reference.p.tolist()
+    ref = reference.floats
+    pcx, pcy, pcz = ref.p
     ptx, pty, ptz = arm.p_t.tolist()
     q_t = arm.q_t.tolist()
-    ex, ey, ez = quat_error_tuple(reference.q.tolist(), q_t)
+    ex, ey, ez = quat_error_tuple(ref.q, q_t)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(q_t)
     e = (
         pcx - ptx, pcy - pty, pcz - ptz,
@@ -305,11 +307,11 @@ def _tracking_accel(
         2.0 * (r10 * ex + r11 * ey + r12 * ez),
         2.0 * (r20 * ex + r21 * ey + r22 * ez),
     )  # fmt: skip
-    twist_ref = reference.v.tolist() + reference.omega.tolist()
+    twist_ref: Sequence[float] = ref.v + ref.omega
     if v_offset is not None:
         twist_ref = [a + b for a, b in zip(twist_ref, v_offset.tolist(), strict=True)]
     twist = (arm.J @ arm.qdot).tolist()
-    rate = reference.a.tolist() + reference.alpha.tolist()
+    rate = ref.a + ref.alpha
     return [
         r + kd * (tr - tw) + kp * ei
         for r, kd, tr, tw, kp, ei in zip(

@@ -25,10 +25,11 @@ changes slowly, and the compliant frame and the motion loop absorb its small ste
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, TypeVar
+from typing import NamedTuple, Protocol, TypeVar
 
 import numpy as np
 
@@ -92,6 +93,20 @@ def _unit_quaternion(name: str, value: object) -> Array:
     return unit(q)
 
 
+Vec3 = tuple[float, float, float]
+
+
+class FrameFloats(NamedTuple):
+    """A :class:`FrameState`'s vectors as floats (the per-tick laws compute on these)."""
+
+    p: Vec3
+    q: tuple[float, float, float, float]
+    v: Vec3
+    omega: Vec3
+    a: Vec3
+    alpha: Vec3
+
+
 @dataclass(frozen=True, eq=False)
 class FrameState:
     """Pose, twist and twist rate of a frame ``x`` in the world frame "0".
@@ -119,6 +134,23 @@ class FrameState:
     ) -> FrameState:
         """Build without validation: for results computed from validated inputs (hot loops)."""
         return unchecked_instance(cls, p=p, q=q, v=v, omega=omega, a=a, alpha=alpha)
+
+    @classmethod
+    def of_floats(cls, f: FrameFloats) -> FrameState:
+        """Build without validation from floats (kept as :attr:`floats`): hot loops."""
+        rows = np.array([f.p, f.v, f.omega, f.a, f.alpha])  # each row a contiguous vector
+        return unchecked_instance(
+            cls, p=rows[0], q=np.array(f.q), v=rows[1], omega=rows[2], a=rows[3], alpha=rows[4],
+            floats=f,
+        )  # fmt: skip
+
+    @functools.cached_property
+    def floats(self) -> FrameFloats:
+        """The vectors as floats (computed once; read-only by convention, as the arrays)."""
+        p, q, v, omega, a, alpha = (
+            x.tolist() for x in (self.p, self.q, self.v, self.omega, self.a, self.alpha)
+        )
+        return FrameFloats(tuple(p), tuple(q), tuple(v), tuple(omega), tuple(a), tuple(alpha))
 
     @property
     def R(self) -> Array:
