@@ -785,7 +785,7 @@ class ArmController:
         self.contacts_gated = 0  # contact measurements refused by the normal gate
         self._dt = spec.dt_s
         self._wrench = ContactWrench(info.tool_load, info.gravity_w)
-        self._prepare_us = 0.0  # EKF work done the tick before the next frame (µs)
+        self._prepare_us = 0.0  # EKF work of the ticks without a frame since the last one (µs)
 
     @property
     def ekf(self) -> ObjectPoseEkf | None:
