@@ -668,7 +668,7 @@ class AvoidanceOffset:
         u = np.zeros(3)
         active = False
         if human:  # distances are monitored even with avoidance off
-            robot = [Capsule(a, b, r) for a, b, r in world.link_capsules()]
+            robot = [Capsule.of_reading(a, b, r) for a, b, r in world.link_capsules()]
             links = world.capsule_links()
             proximities = closest_proximities(robot, human)
             d_min = min(prox.distance_m for prox in proximities)

@@ -93,6 +93,20 @@ class Capsule:
         object.__setattr__(self, "name", name)
         object.__setattr__(self, "_xyz", (ax, ay, az, bx, by, bz))
 
+    @classmethod
+    def of_reading(cls, a: Array, b: Array, radius_m: float) -> Capsule:
+        """A capsule of a model's or simulator's reading: finite float (3,) arrays (made
+        read-only and kept, not copied) and a radius (m), without the checks (hot loops)."""
+        obj = object.__new__(cls)
+        a.setflags(write=False)
+        b.setflags(write=False)
+        ax, ay, az = a.tolist()
+        bx, by, bz = b.tolist()
+        for name, value in (("a", a), ("b", b), ("radius_m", float(radius_m)), ("name", "")):
+            object.__setattr__(obj, name, value)
+        object.__setattr__(obj, "_xyz", (ax, ay, az, bx, by, bz))
+        return obj
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Capsule):
             return NotImplemented

@@ -942,14 +942,18 @@ class ArmWorld(BulletWorld):
         states = self._client.getLinkStates(
             self._robot_id, [i for i in _CAPSULE_LINK_POINTS if i >= 0], computeForwardKinematics=1
         )
-        points = [np.array(self._spec.base_position_m)]
-        points += [np.array(s[4]) for s in states]  # link frames: float32-rounded, ample here
-        flange = self.sensor_pose()[:3, 3]
-        tip = self.tool_pose()[:3, 3]
-        points += [flange.copy()]
+        # one array: base, the link frames (float32-rounded, ample here), flange, tip
+        points = np.array(
+            [
+                self._spec.base_position_m,
+                *(s[4] for s in states),
+                self.sensor_pose()[:3, 3],
+                self.tool_pose()[:3, 3],
+            ]
+        )
         capsules = [(points[k], points[k + 1], r) for k, r in enumerate(_CAPSULE_RADII_M)]
         tool = self._spec.tool
-        capsules.append((flange.copy(), tip.copy(), max(tool.shaft_radius_m, tool.tip_radius_m)))
+        capsules.append((points[4], points[5], max(tool.shaft_radius_m, tool.tip_radius_m)))
         return capsules
 
     def capsule_links(self) -> tuple[int, ...]:
