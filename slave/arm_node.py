@@ -31,7 +31,7 @@ plane errors, human distance, timings).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -43,6 +43,7 @@ from zenoh_teleop.common.arm.controller import (
     ArmControllerSpec,
     ArmSensing,
     ArmSensingInfo,
+    PlanFrame,
 )
 from zenoh_teleop.common.arm.ft_sensor import FtNoise
 from zenoh_teleop.common.arm.human_stream import HumanInput
@@ -54,7 +55,7 @@ from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import ConfigError, Scenario
 from zenoh_teleop.common.math.geometry import Array, rotx
-from zenoh_teleop.common.math.quaternion import quat_from_matrix
+from zenoh_teleop.common.math.quaternion import Rows3x3, quat_from_matrix
 from zenoh_teleop.common.math.sampling import DueGate
 from zenoh_teleop.common.node.base import (
     CameraSnapshot,
@@ -67,6 +68,52 @@ if TYPE_CHECKING:
     from zenoh_teleop.common.sim.arm import ArmWorldSpec
 
 R_MAP = rotx(math.pi)  # object-frame displacement -> channel coordinates (see the docstring)
+Rows3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+_R_MAP: Rows3 = tuple(tuple(row) for row in R_MAP.tolist())  # type: ignore[assignment]
+
+
+def _zeros() -> Array:
+    z = np.zeros(3)
+    z.setflags(write=False)
+    return z
+
+
+_ZEROS = _zeros()  # the arm's attitude channel: no angular velocity, no torque
+
+
+def _rotation_rows(g: Array) -> Rows3:
+    """The rotation of a 4x4 pose as three row tuples of floats."""
+    (r00, r01, r02, _), (r10, r11, r12, _), (r20, r21, r22, _), _ = g.tolist()
+    return (r00, r01, r02), (r10, r11, r12), (r20, r21, r22)
+
+
+def _rows3(R: Rows3x3) -> Rows3:
+    """A row-major 3x3 as three row tuples."""
+    return R[0:3], R[3:6], R[6:9]
+
+
+def _apply(R: Rows3, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``R v`` on floats."""
+    (a, b, c), (d, e, f), (g, h, i) = R
+    return a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z
+
+
+def _transpose_apply(R: Rows3, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``Rᵀ v`` on floats."""
+    (a, b, c), (d, e, f), (g, h, i) = R
+    return a * x + d * y + g * z, b * x + e * y + h * z, c * x + f * y + i * z
+
+
+def _floats3(v: Array | Sequence[float]) -> tuple[float, float, float]:
+    """A 3-vector of the bilateral layer (numpy array or tuple of floats) as floats."""
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else v
+    return float(x), float(y), float(z)
+
+
+def _channel_vector(v: tuple[float, float, float]) -> Array:
+    """A vector handed to the bilateral layer (its RobotState and Wrench fields): one place
+    decides the representation it takes."""
+    return np.array(v)
 
 
 def arm_world_spec(scenario: Scenario) -> ArmWorldSpec:
@@ -177,6 +224,7 @@ class ArmSlaveNode(EndpointNode):
         w.settle()
         self._t0_s = w.time_s  # node time starts after that settling step
         g_wo0 = w.surface_pose()  # the setup's nominal surface pose: the EKF's prior
+        self._surface_true = (_rotation_rows(g_wo0), tuple(g_wo0[:3, 3].tolist()))
         rng = np.random.default_rng([run.seed, 3])
         self.controller = ArmController(
             arm_controller_spec(scenario), ArmSensingInfo.from_sensing(w), g_wo0, rng
@@ -187,7 +235,7 @@ class ArmSlaveNode(EndpointNode):
         self.human = HumanInput()
         self.counters = NodeCounters()
         self.camera_snapshots: list[CameraSnapshot] = []
-        self._own = self._channel_state(self.controller.estimate.g_plan, None)
+        self._own = self._channel_state(self.controller.estimate.plan, None)
         M_p, M_o = arm.M_p, arm.M_o
         self.endpoint = CouplingEndpoint(
             "slave",
@@ -248,26 +296,38 @@ class ArmSlaveNode(EndpointNode):
             )
         )
 
-    def _channel_state(self, g_wo: Array, cmd: ArmCommand | None) -> RobotState:
-        """Channel coordinates of the compliant frame (the home pose before the first tick)."""
-        R_ow = g_wo[:3, :3].T
+    def _channel_state(self, plan: PlanFrame, cmd: ArmCommand | None) -> RobotState:
+        """Channel coordinates of the compliant frame in the ``plan``'s object frame (the home
+        pose before the first tick): ``q = q_0 + s R_map (R_ow (p_c - o) - p_home)``,
+        ``q̇ = s R_map R_ow v_c``."""
+        R_wo = _rows3(plan.R)
         if cmd is None:
-            p_o, v_w = self._home_o, np.zeros(3)
+            (px, py, pz), (vx, vy, vz) = self._home_o.tolist(), (0.0, 0.0, 0.0)
         else:
-            p_o, v_w = R_ow @ (cmd.compliant.p - g_wo[:3, 3]), cmd.compliant.v
-        q = self._q0 + self._scale * (R_MAP @ (p_o - self._home_o))
-        qdot = self._scale * (R_MAP @ (R_ow @ v_w))
-        return RobotState(-q, self._zeta, qdot, np.zeros(3))
+            compliant = cmd.compliant.floats
+            (cx, cy, cz), (ox, oy, oz) = compliant.p, plan.o
+            px, py, pz = _transpose_apply(R_wo, cx - ox, cy - oy, cz - oz)
+            vx, vy, vz = _transpose_apply(R_wo, *compliant.v)
+        s = self._scale
+        hx, hy, hz = self._home_o.tolist()
+        dx, dy, dz = _apply(_R_MAP, px - hx, py - hy, pz - hz)
+        q0x, q0y, q0z = self._q0.tolist()
+        wx, wy, wz = _apply(_R_MAP, vx, vy, vz)
+        p_co = (-(q0x + s * dx), -(q0y + s * dy), -(q0z + s * dz))
+        return RobotState(
+            _channel_vector(p_co), self._zeta, _channel_vector((s * wx, s * wy, s * wz)), _ZEROS
+        )
 
     def tick(self) -> bytes:
         """One control period; returns the encoded outgoing state message."""
         t = self.t_s
         own = self._own
         control = self.endpoint.control(own, self.dt_s)
-        g_plan = self.controller.estimate.g_plan
-        R_wo = g_plan[:3, :3]
-        f_w = self._scale * (R_wo @ (R_MAP.T @ control.force))
-        extra = np.concatenate([f_w, np.zeros(3)])
+        R_wo = _rows3(self.controller.estimate.plan.R)  # the plan's, before this step
+        s = self._scale
+        # f_w = s R_wo R_mapᵀ f_q
+        fx, fy, fz = _apply(R_wo, *_transpose_apply(_R_MAP, *_floats3(control.force)))
+        extra = (s * fx, s * fy, s * fz, 0.0, 0.0, 0.0)
         cmd = self.controller.step(t, self.world, self.reference, extra, self.human.capsules())
         self.world.set_joint_torques(cmd.tau)
         self.world.step(self.substeps)
@@ -278,8 +338,10 @@ class ArmSlaveNode(EndpointNode):
             if ekf is not None and ekf.innovation_stats.features_used == 0:
                 self.counters.frames_without_features += 1
         self.counters.ticks += 1
-        self._external = Wrench(R_MAP @ (R_wo.T @ cmd.h_w[:3]) / self._scale, np.zeros(3))
-        self._own = self._channel_state(cmd.g_wo_plan, cmd)
+        # f_q = R_map R_ow h / s
+        hx, hy, hz = _apply(_R_MAP, *_transpose_apply(R_wo, *cmd.h_w[:3].tolist()))
+        self._external = Wrench(_channel_vector((hx / s, hy / s, hz / s)), _ZEROS)
+        self._own = self._channel_state(cmd.plan, cmd)
         self.endpoint.check_stability(t, own)
         if self._telemetry is not None and t + 1e-9 >= self._next_row_s:
             self._next_row_s += self.telemetry_period_s
@@ -287,35 +349,36 @@ class ArmSlaveNode(EndpointNode):
         return self.endpoint.message(t, own, self._external)
 
     def _row(self, t: float, own: RobotState, cmd: ArmCommand) -> dict[str, object]:
-        w = self.world
-        g_true = w.surface_pose()
-        n_true, o_true = g_true[:3, 2], g_true[:3, 3]
-        tool = w.tool_pose()[:3, 3]
-        q_true = self._q0 + self._scale * (
-            R_MAP @ (g_true[:3, :3].T @ (tool - o_true) - self._home_o)
-        )
-        n_est, o_est = cmd.g_wo[:3, 2], cmd.g_wo[:3, 3]
+        R_true, (ox, oy, oz) = self._surface_true  # the surface is static
+        nx, ny, nz = R_true[0][2], R_true[1][2], R_true[2][2]
+        tool = self.world.tool_pose()[:3, 3].tolist()
+        px, py, pz = _transpose_apply(R_true, tool[0] - ox, tool[1] - oy, tool[2] - oz)
+        hx, hy, hz = self._home_o.tolist()
+        dx, dy, dz = _apply(_R_MAP, px - hx, py - hy, pz - hz)
+        (q0x, q0y, q0z), s = self._q0.tolist(), self._scale
+        (_, _, ex, ox_est), (_, _, ey, oy_est), (_, _, ez, oz_est), _ = cmd.g_wo.tolist()
+        fx, fy, fz, mx, my, mz = cmd.h_w.tolist()
+        cos_normal = ex * nx + ey * ny + ez * nz
         av = cmd.avoidance
+        ekf = self.controller.ekf
         return {
             "t": t,
             "wall": self._wall(),
             "p_co": own.p_co.tolist(),
             "zeta_co": own.zeta_co.tolist(),
-            "p_co_true": (-q_true).tolist(),
+            "p_co_true": [-(q0x + s * dx), -(q0y + s * dy), -(q0z + s * dz)],
             "zeta_co_true": self._zeta.tolist(),
             "f_ext": self._external.force.tolist(),
             "tau_ext": [0.0, 0.0, 0.0],
-            "n_features": self.controller.ekf.innovation_stats.features_used
-            if self.controller.ekf is not None
-            else 0,
-            "tool_p_w": tool.tolist(),
+            "n_features": ekf.innovation_stats.features_used if ekf is not None else 0,
+            "tool_p_w": tool,
             "compliant_p_w": cmd.compliant.p.tolist(),
-            "f_contact_w": cmd.h_w[:3].tolist(),
-            "m_contact_w": cmd.h_w[3:].tolist(),
-            "normal_force_n": float(cmd.h_w[:3] @ n_true),
+            "f_contact_w": [fx, fy, fz],
+            "m_contact_w": [mx, my, mz],
+            "normal_force_n": fx * nx + fy * ny + fz * nz,
             "in_contact": int(cmd.in_contact),
-            "surface_offset_err_m": float(n_true @ (o_est - o_true)),
-            "surface_normal_err_rad": float(math.acos(max(-1.0, min(1.0, float(n_est @ n_true))))),
+            "surface_offset_err_m": nx * (ox_est - ox) + ny * (oy_est - oy) + nz * (oz_est - oz),
+            "surface_normal_err_rad": math.acos(max(-1.0, min(1.0, cos_normal))),
             "human_distance_m": av.min_distance_m,
             "avoidance_active": int(av.active),
             "human_stale": int(self.human.stale(self._wall())),

@@ -60,9 +60,10 @@ N·m; timings in µs). Orientations are scalar-first unit quaternions.
 Cost: the step runs at 1 kHz next to the physics in one Python process, so its 3- and 4-vector
 algebra is done on floats (a numpy call costs more than the arithmetic at that size), the
 world's readings are not re-validated (a non-finite one surfaces as a non-finite torque, then
-reported by :class:`~common.arm.motion_control.ArmState`'s validation), and the tick before a
-camera frame computes that frame's EKF prediction (:meth:`ObjectEstimate.prepare`), so no tick
-carries the whole filter.
+reported by :class:`~common.arm.motion_control.ArmState`'s validation), and the filter's work
+for a frame is spread over four ticks (:meth:`ObjectEstimate.work_ahead`: prediction two ticks
+before, linearisation the tick before, the update at the frame, its covariance the tick after),
+so no tick carries the whole filter.
 
 Pure: numpy (and SciPy's LAPACK through the filter and the motion loop); no simulator, no clock
 (the step timer is injectable).
@@ -70,6 +71,7 @@ Pure: numpy (and SciPy's LAPACK through the filter and the motion loop); no simu
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -107,11 +109,21 @@ from zenoh_teleop.common.arm.skeleton import (
     joint_velocity_for_repulsion,
     repulsive_velocity,
 )
-from zenoh_teleop.common.arm.trajectory import FrameState, ObjectFramePlan, all_finite, unit
+from zenoh_teleop.common.arm.trajectory import (
+    FrameFloats,
+    FrameState,
+    ObjectFramePlan,
+    all_finite,
+    unchecked_instance,
+    unit,
+)
 from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import in_range, is_finite_real, range_text
 from zenoh_teleop.common.math.geometry import Array, cross
 from zenoh_teleop.common.math.quaternion import (
+    Quat,
+    Rows3x3,
+    Vec3,
     quat_from_matrix,
     quat_multiply_tuple,
     quat_rotation_tuple,
@@ -120,6 +132,7 @@ from zenoh_teleop.common.math.quaternion import (
 from zenoh_teleop.common.vision.camera import PinholeCamera
 
 Estimator = Literal["vision", "fused", "fixed"]
+_ZERO3 = (0.0, 0.0, 0.0)
 Law = Literal["impedance", "hybrid"]
 ESTIMATORS: tuple[str, ...] = ("vision", "fused", "fixed")
 LAWS: tuple[str, ...] = ("impedance", "hybrid")
@@ -232,6 +245,7 @@ class ArmSensing(Protocol):
     def jdot_qdot(self) -> Array: ...
     def bias_torques(self) -> Array: ...
     def tool_pose(self) -> Array: ...
+    def tool_quaternion(self) -> Array: ...
     def tool_twist(self) -> Array: ...
     def ft_raw(self) -> Array: ...
     def sensor_pose(self) -> Array: ...
@@ -367,31 +381,91 @@ class ContactWrench:
         )  # fmt: skip
 
 
+@dataclass(frozen=True, eq=False)
+class PlanFrame:
+    """The smoothed object estimate a plan is mapped through, on floats: rotation ``R_wo``
+    (rows), origin ``o`` (m, world) and unit quaternion ``q_wo``; :attr:`g` is its 4x4 pose."""
+
+    R: Rows3x3
+    o: Vec3
+    q: Quat
+
+    @classmethod
+    def of_pose(cls, g: Array, q: Array) -> PlanFrame:
+        """From a pose (4x4) and its rotation's quaternion."""
+        (r00, r01, r02, ox), (r10, r11, r12, oy), (r20, r21, r22, oz), _ = g.tolist()
+        qw, qx, qy, qz = q.tolist()
+        return cls((r00, r01, r02, r10, r11, r12, r20, r21, r22), (ox, oy, oz), (qw, qx, qy, qz))
+
+    @functools.cached_property
+    def g(self) -> Array:
+        """``g_wo`` (4x4, read-only)."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self.R
+        ox, oy, oz = self.o
+        g = np.array(
+            [[r00, r01, r02, ox], [r10, r11, r12, oy], [r20, r21, r22, oz], [0.0, 0.0, 0.0, 1.0]]
+        )
+        g.setflags(write=False)
+        return g
+
+
+def _rotate(R: Rows3x3, v: Vec3) -> Vec3:
+    """``R v`` on floats (``R`` row-major)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    x, y, z = v
+    return r00 * x + r01 * y + r02 * z, r10 * x + r11 * y + r12 * z, r20 * x + r21 * y + r22 * z
+
+
+def frame_to_world(state_o: FrameState, frame: PlanFrame) -> FrameState:
+    """A frame given in the (static) object frame, expressed in the world through ``frame``."""
+    f, R = state_o.floats, frame.R
+    px, py, pz = _rotate(R, f.p)
+    ox, oy, oz = frame.o
+    return FrameState.of_floats(
+        FrameFloats(
+            (px + ox, py + oy, pz + oz),
+            unit_tuple(quat_multiply_tuple(frame.q, f.q)),
+            _rotate(R, f.v),
+            _rotate(R, f.omega),
+            _rotate(R, f.a),
+            _rotate(R, f.alpha),
+        )
+    )
+
+
+def plan_sample_to_world(plan: ObjectFramePlan, t_s: float, frame: PlanFrame) -> FrameState:
+    """``plan.sample(t_s, g_wo)`` with ``g_wo`` = ``frame`` (no matrix logarithm)."""
+    p, v, a = (_vec3(x) for x in plan.path.sample(t_s))
+    R = frame.R
+    px, py, pz = _rotate(R, p)
+    ox, oy, oz = frame.o
+    return FrameState.of_floats(
+        FrameFloats(
+            (px + ox, py + oy, pz + oz),
+            unit_tuple(quat_multiply_tuple(frame.q, plan.q_ot.tolist())),
+            _rotate(R, v),
+            _ZERO3,
+            _rotate(R, a),
+            _ZERO3,
+        )
+    )
+
+
+def _vec3(v: Array) -> Vec3:
+    x, y, z = np.asarray(v).tolist()
+    return x, y, z
+
+
 def object_to_world(state_o: FrameState, g_wo: Array, q_wo: Array | None = None) -> FrameState:
     """A frame given in the (static) object frame, expressed in the world through ``g_wo``
     (``q_wo``: its rotation's quaternion, if the caller has it)."""
-    R = g_wo[:3, :3]
-    q = quat_from_matrix(R) if q_wo is None else q_wo
-    # one product for the five vectors; each row is a fresh contiguous vector
-    rows = np.array([state_o.p, state_o.v, state_o.omega, state_o.a, state_o.alpha]) @ R.T
-    return FrameState.unchecked(
-        rows[0] + g_wo[:3, 3],
-        np.array(unit_tuple(quat_multiply_tuple(q.tolist(), state_o.q.tolist()))),
-        rows[1],
-        rows[2],
-        rows[3],
-        rows[4],
-    )
+    q = quat_from_matrix(g_wo[:3, :3]) if q_wo is None else q_wo
+    return frame_to_world(state_o, PlanFrame.of_pose(g_wo, q))
 
 
 def plan_to_world(plan: ObjectFramePlan, t_s: float, g_wo: Array, q_wo: Array) -> FrameState:
     """``plan.sample(t_s, g_wo)`` for a caller that has ``q_wo`` (no matrix logarithm)."""
-    R = g_wo[:3, :3]
-    p, v, a = plan.path.sample(t_s)
-    rows = np.array([p, v, a]) @ R.T
-    zero = np.zeros(3)
-    q = np.array(unit_tuple(quat_multiply_tuple(q_wo.tolist(), plan.q_ot.tolist())))
-    return FrameState.unchecked(rows[0] + g_wo[:3, 3], q, rows[1], zero, rows[2], zero)
+    return plan_sample_to_world(plan, t_s, PlanFrame.of_pose(g_wo, q_wo))
 
 
 class ContactDetector:
@@ -401,9 +475,10 @@ class ContactDetector:
         self.threshold_n = float(threshold_n)
         self.in_contact = False
 
-    def update(self, force_w: Array) -> bool:
+    def update(self, force_w: Array | Sequence[float]) -> bool:
         """New flag for the force (3,) N on the tool."""
-        norm = math.sqrt(float(force_w @ force_w))
+        fx, fy, fz = force_w[0], force_w[1], force_w[2]
+        norm = math.sqrt(float(fx * fx + fy * fy + fz * fz))
         if self.in_contact:
             self.in_contact = norm >= 0.5 * self.threshold_n
         else:
@@ -437,10 +512,7 @@ class ObjectEstimate:
         self._g_wo = pose_from_state(w0)  # re-orthonormalised
         self._g_wo.setflags(write=False)  # handed out in every command
         self._q_wo = unit(w0[3:7])
-        self._p_plan = self._g_wo[:3, 3].copy()
-        self._q_plan = self._q_wo.copy()
-        self._g_plan = self._g_wo.copy()
-        self._g_plan.setflags(write=False)
+        self._plan = PlanFrame.of_pose(self._g_wo, self._q_wo)
         self._settled = True  # the planning copy equals the estimate
         self._period = 1.0 / spec.camera_hz
         self._t_next = -math.inf
@@ -453,14 +525,19 @@ class ObjectEstimate:
         return self._g_wo
 
     @property
+    def plan(self) -> PlanFrame:
+        """Smoothed estimate the plan is mapped through."""
+        return self._plan
+
+    @property
     def g_plan(self) -> Array:
         """Smoothed estimate the plan is mapped through (4x4)."""
-        return self._g_plan
+        return self._plan.g
 
     @property
     def q_plan(self) -> Array:
         """Unit quaternion of :attr:`g_plan`'s rotation."""
-        return self._q_plan
+        return np.array(self._plan.q)
 
     def due(self, t_s: float) -> bool:
         """True when a camera frame is due at ``t_s``."""
@@ -473,6 +550,26 @@ class ObjectEstimate:
             return False
         self.ekf.prepare(t_s - self._t_last)
         return True
+
+    def work_ahead(self, t_s: float, dt_s: float) -> bool:
+        """At a tick ``t_s`` without a frame (ticks ``dt_s`` apart): the filter's work that can
+        be done before or after a frame, one piece per tick. Two ticks before a frame its
+        prediction, the tick before the linearisation at the predicted state
+        (:meth:`ObjectPoseEkf.prepare_prediction`, :meth:`~ObjectPoseEkf.prepare_linearization`),
+        the tick after it the update's covariance (:meth:`~ObjectPoseEkf.finish_update`); the
+        filter is left as it is, so the results are those of doing it all at the frame. True
+        if it did something."""
+        ekf = self.ekf
+        if ekf is None or self._t_last is None:
+            return False
+        if self.due(t_s + dt_s):
+            if ekf.prepare_linearization():
+                return True
+            return self.prepare(t_s + dt_s)
+        if self.due(t_s + 2.0 * dt_s) and t_s + 2.0 * dt_s > self._t_last:
+            ekf.prepare_prediction(t_s + 2.0 * dt_s - self._t_last)
+            return True
+        return ekf.finish_update()
 
     def update(self, t_s: float, world: ArmSensing, contact: ContactMeasurement | None) -> None:
         """Predict to ``t_s`` and fuse the frame (and ``contact`` if given)."""
@@ -506,11 +603,11 @@ class ObjectEstimate:
         alpha = 1.0 if tau <= 0.0 else min(1.0, dt_s / tau)
         # on floats: this runs every tick between camera frames
         tw, tx, ty, tz = self._q_wo.tolist()
-        qw, qx, qy, qz = self._q_plan.tolist()
+        qw, qx, qy, qz = self._plan.q
         if tw * qw + tx * qx + ty * qy + tz * qz < 0.0:
             tw, tx, ty, tz = -tw, -tx, -ty, -tz
         ox, oy, oz = self._g_wo[:3, 3].tolist()
-        px, py, pz = self._p_plan.tolist()
+        px, py, pz = self._plan.o
         px, py, pz = px + alpha * (ox - px), py + alpha * (oy - py), pz + alpha * (oz - pz)
         q = unit_tuple(
             (qw + alpha * (tw - qw), qx + alpha * (tx - qx), qy + alpha * (ty - qy),
@@ -523,13 +620,7 @@ class ObjectEstimate:
         if dp2 < 1e-24 and dq2 < 1e-24:
             px, py, pz, q = ox, oy, oz, (tw, tx, ty, tz)
             self._settled = True
-        self._p_plan = np.array([px, py, pz])
-        self._q_plan = np.array(q)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(q)
-        self._g_plan = np.array(
-            [[r00, r01, r02, px], [r10, r11, r12, py], [r20, r21, r22, pz], [0.0, 0.0, 0.0, 1.0]]
-        )
-        self._g_plan.setflags(write=False)
+        self._plan = PlanFrame(quat_rotation_tuple(q), (px, py, pz), q)
 
 
 @dataclass(frozen=True, eq=False)
@@ -542,6 +633,16 @@ class AvoidanceInfo:
     active: bool
     offset_m: Array
     offset_rate_m_s: Array
+
+
+def _read_only_zeros() -> Array:
+    z = np.zeros(3)
+    z.setflags(write=False)
+    return z
+
+
+# no human and no offset to return from: the info of every such tick
+_NO_AVOIDANCE = AvoidanceInfo(math.inf, False, _read_only_zeros(), _read_only_zeros())
 
 
 class AvoidanceOffset:
@@ -560,14 +661,14 @@ class AvoidanceOffset:
         """Advance the offset by ``dt_s``; the joint-velocity reference (or None) and info."""
         if not human and not self._moving:
             # nothing to avoid and nothing to return from: offset and rate stay zero
-            return None, AvoidanceInfo(math.inf, False, np.zeros(3), np.zeros(3))
+            return None, _NO_AVOIDANCE
         av = self.spec.avoidance
         d_min = math.inf
         qdot_rep: Array | None = None
         u = np.zeros(3)
         active = False
         if human:  # distances are monitored even with avoidance off
-            robot = [Capsule(a, b, r) for a, b, r in world.link_capsules()]
+            robot = [Capsule.of_reading(a, b, r) for a, b, r in world.link_capsules()]
             links = world.capsule_links()
             proximities = closest_proximities(robot, human)
             d_min = min(prox.distance_m for prox in proximities)
@@ -618,10 +719,12 @@ class ArmCommand:
     ``tau`` (7,) N·m to hold over the next physics step; ``planned`` the reference frame
     (avoidance offset included) and ``compliant`` the impedance's compliant frame; ``h_w`` the
     compensated contact wrench (env on tool, about the tip); ``in_contact``; ``g_wo`` the latest
-    object estimate and ``g_wo_plan`` its smoothed copy the plan used; ``avoidance``;
-    ``hybrid_weight`` (0 = impedance torque, 1 = hybrid); ``ekf_updated``; ``step_us`` (this
-    step's compute time) and ``ekf_us`` (EKF predict + update time, None without a frame; the
-    prediction is computed the tick before the frame, see :meth:`ArmController.step`).
+    object estimate and ``plan`` its smoothed copy the plan used (:attr:`g_wo_plan` as 4x4);
+    ``avoidance``; ``hybrid_weight`` (0 = impedance torque, 1 = hybrid); ``ekf_updated``;
+    ``step_us`` (this step's compute time) and ``ekf_us`` (None without a frame: the filter's
+    work since the previous frame, spread over the ticks around the frames by
+    :meth:`ObjectEstimate.work_ahead`: this frame's prediction, linearisation and update and
+    the previous update's covariance).
     """
 
     tau: Array
@@ -630,12 +733,17 @@ class ArmCommand:
     h_w: Array
     in_contact: bool
     g_wo: Array
-    g_wo_plan: Array
+    plan: PlanFrame
     avoidance: AvoidanceInfo
     hybrid_weight: float
     ekf_updated: bool
     step_us: float
     ekf_us: float | None
+
+    @property
+    def g_wo_plan(self) -> Array:
+        """The smoothed estimate the plan used (4x4)."""
+        return self.plan.g
 
 
 Reference = ObjectFramePlan | FrameState
@@ -677,7 +785,7 @@ class ArmController:
         self.contacts_gated = 0  # contact measurements refused by the normal gate
         self._dt = spec.dt_s
         self._wrench = ContactWrench(info.tool_load, info.gravity_w)
-        self._prepare_us = 0.0  # EKF work done the tick before the next frame (µs)
+        self._prepare_us = 0.0  # EKF work of the ticks without a frame since the last one (µs)
 
     @property
     def ekf(self) -> ObjectPoseEkf | None:
@@ -685,11 +793,11 @@ class ArmController:
         return self.estimate.ekf
 
     def _planned(self, t_s: float, reference: Reference) -> FrameState:
-        g, q = self.estimate.g_plan, self.estimate.q_plan
+        frame = self.estimate.plan
         if isinstance(reference, ObjectFramePlan):
-            return plan_to_world(reference, t_s, g, q)
+            return plan_sample_to_world(reference, t_s, frame)
         if isinstance(reference, FrameState):
-            return object_to_world(reference, g, q)
+            return frame_to_world(reference, frame)
         raise ArmControllerError(
             f"reference={reference!r}: must be an ObjectFramePlan or a FrameState (object frame)"
         )
@@ -714,7 +822,7 @@ class ArmController:
         t_s: float,
         world: ArmSensing,
         reference: Reference,
-        wrench_extra: Array | None = None,
+        wrench_extra: Array | Sequence[float] | None = None,
         human: Sequence[Capsule] = (),
     ) -> ArmCommand:
         """One control period at time ``t_s`` (s): read ``world``, estimate, control.
@@ -728,7 +836,7 @@ class ArmController:
         dt = self._dt
         g_wt = world.tool_pose()
         h_w = self._wrench(world.ft_raw(), world.sensor_pose(), g_wt)
-        in_contact = self.contact.update(h_w[:3])
+        in_contact = self.contact.update(h_w[:3].tolist())
 
         ekf_us: float | None = None
         est = self.estimate
@@ -739,7 +847,7 @@ class ArmController:
             ekf_us = (self._timer() - t_e) * 1e-3 + self._prepare_us
             self._prepare_us = 0.0
         est.smooth(dt)
-        g_plan = est.g_plan
+        plan = est.plan
 
         J = world.tool_jacobian()
         qdot = world.joint_velocities()
@@ -756,33 +864,34 @@ class ArmController:
         # torque, and is then reported by the validating constructor below
         B, jdot_qdot = world.mass_matrix(), world.jdot_qdot()
         n = world.bias_torques() + self.info.joint_damping_nms * qdot
-        q_t = quat_from_matrix(g_wt[:3, :3])
+        q_t = world.tool_quaternion()
         arm = ArmState.unchecked(qdot, B, J, jdot_qdot, n, g_wt[:3, 3], q_t)
         compliant = self.impedance.step(dt, planned, h_w, wrench_extra)
-        tau = self.motion.torque(compliant, arm, qdot_ref=qdot_ref, wrench_measured=h_w)
+        tau = self.motion.torque_unchecked(compliant, arm, qdot_ref, h_w)
 
         if spec.law == "hybrid":
-            tau = self._blend_hybrid(dt, tau, in_contact, planned, arm, h_w, g_plan, qdot_ref)
+            tau = self._blend_hybrid(dt, tau, in_contact, planned, arm, h_w, plan.g, qdot_ref)
         if not all_finite(tau):
             ArmState(qdot, B, J, jdot_qdot, n, g_wt[:3, 3], q_t)  # names a bad world reading
             raise ArmControllerError(f"tau={tau!r}: the control law gave a non-finite torque")
 
-        if ekf_us is None and est.due(t_s + dt):
-            # the next tick fuses a frame: predict for it now, so no tick carries the whole
-            # filter (the result is the same; its cost counts in that frame's ekf_us)
+        if ekf_us is None:
+            # spread the filter's work for a frame over the ticks around it, so no tick carries
+            # it all (the results are the same; its cost counts in the next frame's ekf_us)
             t_p = self._timer()
-            if est.prepare(t_s + dt):
-                self._prepare_us = (self._timer() - t_p) * 1e-3
+            if est.work_ahead(t_s, dt):
+                self._prepare_us += (self._timer() - t_p) * 1e-3
 
         step_us = (self._timer() - t0) * 1e-3
-        return ArmCommand(
+        return unchecked_instance(  # every field, as ArmCommand(...) would set them
+            ArmCommand,
             tau=tau,
             planned=planned,
             compliant=compliant,
             h_w=h_w,
             in_contact=in_contact,
             g_wo=est.g_wo,
-            g_wo_plan=g_plan,
+            plan=plan,
             avoidance=av_info,
             hybrid_weight=self._hybrid_weight,
             ekf_updated=ekf_us is not None,

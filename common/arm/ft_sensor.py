@@ -88,6 +88,14 @@ class FtNoise:
             h += self._std * rng.standard_normal(6)
         return h
 
+    def sample(self, wrench: Sequence[float], rng: np.random.Generator) -> list[float]:
+        """:meth:`apply` on 6 floats, unchecked (a simulator's reading, every tick)."""
+        if self._std is None:
+            return [w + b for w, b in zip(wrench, self.bias, strict=True)]
+        noise = rng.standard_normal(6).tolist()
+        stds = (self.force_std_n,) * 3 + (self.torque_std_nm,) * 3
+        return [(w + b) + s * n for w, b, s, n in zip(wrench, self.bias, stds, noise, strict=True)]
+
     @functools.cached_property
     def _bias(self) -> Array:
         return np.array(self.bias)

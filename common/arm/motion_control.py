@@ -45,13 +45,14 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import lapack
 
-from zenoh_teleop.common.arm.trajectory import FrameState, all_finite, unit
+from zenoh_teleop.common.arm.trajectory import FrameState, all_finite, unchecked_instance, unit
 from zenoh_teleop.common.math.checks import is_finite_real
 from zenoh_teleop.common.math.geometry import Array
 from zenoh_teleop.common.math.quaternion import (
@@ -116,12 +117,9 @@ class ArmState:
     ) -> ArmState:
         """Build without validation, for float arrays of the right shapes and a unit ``q_t``
         straight from a model or simulator (hot loops; the caller checks the result)."""
-        obj = object.__new__(cls)
-        for name, value in (("qdot", qdot), ("B", B), ("J", J), ("jdot_qdot", jdot_qdot)):
-            object.__setattr__(obj, name, value)
-        for name, value in (("n", n), ("p_t", p_t), ("q_t", q_t)):
-            object.__setattr__(obj, name, value)
-        return obj
+        return unchecked_instance(
+            cls, qdot=qdot, B=B, J=J, jdot_qdot=jdot_qdot, n=n, p_t=p_t, q_t=q_t
+        )
 
     @property
     def dof(self) -> int:
@@ -264,29 +262,44 @@ def task_torque(
     ref = None
     if config.null_damping > 0.0 and qdot_ref is not None:
         ref = _array("qdot_ref", qdot_ref, (arm.dof,))
+    return _task_torque(arm, command, config, ref)
+
+
+def _task_torque(
+    arm: ArmState, command: TaskCommand, config: InverseDynamicsConfig, ref: Array | None
+) -> Array:
+    """:func:`task_torque` for a checked ``q̇_ref`` (or None)."""
+    qdd = _joint_acceleration(arm, command.accel - arm.jdot_qdot, config, ref)
+    out: Array = arm.B @ qdd + arm.n + arm.J.T @ command.wrench
+    return out
+
+
+def _joint_acceleration(
+    arm: ArmState, b: Array, config: InverseDynamicsConfig, ref: Array | None
+) -> Array:
+    """``q̈*`` for ``b = a* - J̇q̇`` (module docstring)."""
     # q̈* = J⁺ b + (I - J⁺J) y = y + J⁺ (b - J y) with y = k_null (q̇_ref - q̇): one solve
-    b = command.accel - arm.jdot_qdot
     rows = config.row_mask
     J = arm.J if rows is None else arm.J[rows]
     if rows is not None:
         b = b[rows]
     if config.null_damping > 0.0:
-        y = config.null_damping * (-arm.qdot if ref is None else ref - arm.qdot)
-        qdd = y + _pinv_apply(J, b - J @ y, config)
-    else:
-        qdd = _pinv_apply(J, b, config)
-    out: Array = arm.B @ qdd + arm.n + arm.J.T @ command.wrench
-    return out
+        k = config.null_damping
+        y = arm.qdot * -k if ref is None else k * (ref - arm.qdot)
+        qdd: Array = y + _pinv_apply(J, b - J @ y, config)
+        return qdd
+    return _pinv_apply(J, b, config)
 
 
 def _tracking_accel(
     reference: FrameState, arm: ArmState, gains: TrackingGains, v_offset: Array | None
-) -> Array:
+) -> list[float]:
     """``a_ref + K_D ė + K_P e`` of :func:`tracking_command`, on floats (hot loop)."""
-    pcx, pcy, pcz = reference.p.tolist()
+    ref = reference.floats
+    pcx, pcy, pcz = ref.p
     ptx, pty, ptz = arm.p_t.tolist()
     q_t = arm.q_t.tolist()
-    ex, ey, ez = quat_error_tuple(reference.q.tolist(), q_t)
+    ex, ey, ez = quat_error_tuple(ref.q, q_t)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rotation_tuple(q_t)
     e = (
         pcx - ptx, pcy - pty, pcz - ptz,
@@ -294,19 +307,17 @@ def _tracking_accel(
         2.0 * (r10 * ex + r11 * ey + r12 * ez),
         2.0 * (r20 * ex + r21 * ey + r22 * ez),
     )  # fmt: skip
-    twist_ref = reference.v.tolist() + reference.omega.tolist()
+    twist_ref: Sequence[float] = ref.v + ref.omega
     if v_offset is not None:
         twist_ref = [a + b for a, b in zip(twist_ref, v_offset.tolist(), strict=True)]
     twist = (arm.J @ arm.qdot).tolist()
-    rate = reference.a.tolist() + reference.alpha.tolist()
-    return np.array(
-        [
-            r + kd * (tr - tw) + kp * ei
-            for r, kd, tr, tw, kp, ei in zip(
-                rate, gains.K_D, twist_ref, twist, gains.K_P, e, strict=True
-            )
-        ]
-    )
+    rate = ref.a + ref.alpha
+    return [
+        r + kd * (tr - tw) + kp * ei
+        for r, kd, tr, tw, kp, ei in zip(
+            rate, gains.K_D, twist_ref, twist, gains.K_P, e, strict=True
+        )
+    ]
 
 
 def tracking_command(
@@ -321,7 +332,7 @@ def tracking_command(
     ``v_offset`` (6, m/s and rad/s, world) is added to the reference twist (avoidance hook).
     """
     offset = None if v_offset is None else _array("v_offset", v_offset, (6,))
-    accel = _tracking_accel(reference, arm, gains, offset)
+    accel = np.array(_tracking_accel(reference, arm, gains, offset))
     wrench = np.zeros(6) if wrench_measured is None else -_array("wrench", wrench_measured, (6,))
     return TaskCommand(accel=accel, wrench=wrench)
 
@@ -345,3 +356,16 @@ class CartesianMotionController:
         """Joint torques (n) that make the tool track ``reference`` (see module docstring)."""
         cmd = tracking_command(reference, arm, self.gains, v_offset, wrench_measured)
         return task_torque(arm, cmd, self.config, qdot_ref)
+
+    def torque_unchecked(
+        self, reference: FrameState, arm: ArmState, qdot_ref: Array | None, wrench_measured: Array
+    ) -> Array:
+        """:meth:`torque` without validating the arrays (all float, of the arm's shapes): the
+        per-tick path of a caller that checks the torque it gets (non-finite in, non-finite
+        out)."""
+        accel = _tracking_accel(reference, arm, self.gains, None)
+        b = np.array([a - j for a, j in zip(accel, arm.jdot_qdot.tolist(), strict=True)])
+        ref = qdot_ref if self.config.null_damping > 0.0 else None
+        qdd = _joint_acceleration(arm, b, self.config, ref)
+        out: Array = arm.B @ qdd + arm.n - arm.J.T @ wrench_measured  # w* = -h
+        return out

@@ -25,10 +25,11 @@ changes slowly, and the compliant frame and the motion loop absorb its small ste
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol, TypeVar
 
 import numpy as np
 
@@ -37,10 +38,19 @@ from zenoh_teleop.common.math.geometry import Array, make_pose
 from zenoh_teleop.common.math.quaternion import quat_from_matrix, quat_multiply, quat_to_matrix
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_T = TypeVar("_T")
 
 
 class TrajectoryError(ValueError):
     """A trajectory or frame-state argument is out of its allowed range."""
+
+
+def unchecked_instance(cls: type[_T], **fields: object) -> _T:
+    """An instance of the (frozen, slot-less) dataclass ``cls`` with ``fields`` set as given:
+    no ``__init__``, no validation (hot loops, for values computed from checked ones)."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
 
 
 def all_finite(arr: Array) -> bool:
@@ -83,6 +93,20 @@ def _unit_quaternion(name: str, value: object) -> Array:
     return unit(q)
 
 
+Vec3 = tuple[float, float, float]
+
+
+class FrameFloats(NamedTuple):
+    """A :class:`FrameState`'s vectors as floats (the per-tick laws compute on these)."""
+
+    p: Vec3
+    q: tuple[float, float, float, float]
+    v: Vec3
+    omega: Vec3
+    a: Vec3
+    alpha: Vec3
+
+
 @dataclass(frozen=True, eq=False)
 class FrameState:
     """Pose, twist and twist rate of a frame ``x`` in the world frame "0".
@@ -109,11 +133,24 @@ class FrameState:
         cls, p: Array, q: Array, v: Array, omega: Array, a: Array, alpha: Array
     ) -> FrameState:
         """Build without validation: for results computed from validated inputs (hot loops)."""
-        obj = object.__new__(cls)
-        for name, value in (("p", p), ("q", q), ("v", v), ("omega", omega), ("a", a)):
-            object.__setattr__(obj, name, value)
-        object.__setattr__(obj, "alpha", alpha)
-        return obj
+        return unchecked_instance(cls, p=p, q=q, v=v, omega=omega, a=a, alpha=alpha)
+
+    @classmethod
+    def of_floats(cls, f: FrameFloats) -> FrameState:
+        """Build without validation from floats (kept as :attr:`floats`): hot loops."""
+        rows = np.array([f.p, f.v, f.omega, f.a, f.alpha])  # each row a contiguous vector
+        return unchecked_instance(
+            cls, p=rows[0], q=np.array(f.q), v=rows[1], omega=rows[2], a=rows[3], alpha=rows[4],
+            floats=f,
+        )  # fmt: skip
+
+    @functools.cached_property
+    def floats(self) -> FrameFloats:
+        """The vectors as floats (computed once; read-only by convention, as the arrays)."""
+        p, q, v, omega, a, alpha = (
+            x.tolist() for x in (self.p, self.q, self.v, self.omega, self.a, self.alpha)
+        )
+        return FrameFloats(tuple(p), tuple(q), tuple(v), tuple(omega), tuple(a), tuple(alpha))
 
     @property
     def R(self) -> Array:

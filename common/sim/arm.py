@@ -46,6 +46,7 @@ the Jacobian in base axes; both are handled here and checked by finite differenc
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import tempfile
 from collections.abc import Callable, Sequence
@@ -66,6 +67,7 @@ from zenoh_teleop.common.math.quaternion import (
     quat_rotation_tuple,
     quat_to_matrix,
     quat_to_xyzw,
+    unit_tuple,
 )
 from zenoh_teleop.common.sim.arm_assets import (
     IIWA_RELATIVE_PATH,
@@ -82,6 +84,7 @@ with silenced_c_output():  # PyBullet prints a build banner when imported
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
+_flat = itertools.chain.from_iterable  # PyBullet's nested tuples, row-major, into np.fromiter
 
 
 ROBOTS = ("kuka_iiwa",)
@@ -405,8 +408,11 @@ class ArmWorld(BulletWorld):
         self._true_features: tuple[Array, NDArray[np.intp]] | None = None
         self._R_wb = rotz(spec.base_yaw_rad)  # base axes → world axes, for PyBullet's Jacobian
         self._arrays: dict[str, Array] = {}  # per-state cache, cleared by step and reset
-        self._qlists: tuple[list[float], list[float]] | None = None
+        self._qlists: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._com: tuple[Vec3, Rows3x3] | None = None
+        self._q_ws: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # with _com
+        self._ft: list[float] | None = None  # ft_exact of this step, floats
+        self._sensor_reaction: Sequence[float] | None = None  # read with the joints
         self._com_to_tip = spec.tool.length_m - spec.tool.com_m  # along z_s (m)
         self._tau = [0.0] * DOF
         super().__init__(spec.physics_hz)
@@ -436,11 +442,9 @@ class ArmWorld(BulletWorld):
             pybullet.setJointMotorControlArray, rob, joints, pybullet.TORQUE_CONTROL,
             physicsClientId=cid,
         )  # fmt: skip
+        # the arm's joints and the fixed sensor joint (its reaction is the F/T reading)
         self._joint_states = functools.partial(
-            pybullet.getJointStates, rob, joints, physicsClientId=cid
-        )
-        self._sensor_state = functools.partial(
-            pybullet.getJointState, rob, TOOL_LINK, physicsClientId=cid
+            pybullet.getJointStates, rob, [*joints, TOOL_LINK], physicsClientId=cid
         )
         self._link_state = functools.partial(
             pybullet.getLinkState, rob, TOOL_LINK, computeForwardKinematics=1, physicsClientId=cid
@@ -613,7 +617,9 @@ class ArmWorld(BulletWorld):
     def _invalidate(self) -> None:
         self._arrays.clear()
         self._qlists = None
+        self._sensor_reaction = None
         self._com = None
+        self._ft = None
 
     def _memo(self, key: str, compute: Callable[[], Array]) -> Array:
         """The cached read-only result of ``compute`` for the current state."""
@@ -624,12 +630,21 @@ class ArmWorld(BulletWorld):
             self._arrays[key] = value
         return value
 
-    def _joint_lists(self) -> tuple[list[float], list[float]]:
+    def _joint_lists(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Joint angles and rates of the current state as floats: one PyBullet read per step
+        (:meth:`_read_joints`)."""
         if self._qlists is None:
-            self._check_open()
-            states = self._joint_states()
-            self._qlists = ([s[0] for s in states], [s[1] for s in states])
+            self._read_joints()
+            assert self._qlists is not None
         return self._qlists
+
+    def _read_joints(self) -> None:
+        """The arm's joint angles and rates and the sensor joint's reaction, in one read."""
+        self._check_open()
+        *arm, sensor = self._joint_states()
+        q, qd, *_ = zip(*arm, strict=True)
+        self._qlists = (q, qd)
+        self._sensor_reaction = sensor[2]
 
     def link_positions(self) -> Array:
         """World positions (DOF + 1, 3) of the link frames, base side first (m; for viewers:
@@ -660,8 +675,10 @@ class ArmWorld(BulletWorld):
             self._client.resetJointState(self._robot_id, joint, qi, qdi)
         keep: tuple[str, ...] = ("ft_exact", "ft_raw")
         ft = {key: self._arrays[key] for key in keep if key in self._arrays}
+        ft_floats = self._ft
         self._invalidate()
         self._arrays.update(ft)
+        self._ft = ft_floats
 
     def set_joint_torques(self, tau: Sequence[float] | Array) -> None:
         """Hold joint torques ``tau`` (7,), N·m, applied at every physics step until changed."""
@@ -700,7 +717,8 @@ class ArmWorld(BulletWorld):
             self._check_open()
             ls = self._link_state()
             x, y, z = ls[0]
-            self._com = ((x, y, z), quat_rotation_tuple(quat_from_xyzw(ls[1])))
+            self._q_ws = quat_from_xyzw(ls[1])
+            self._com = ((x, y, z), quat_rotation_tuple(self._q_ws))
         return self._com
 
     def _tool_axis_pose(self, offset_m: float) -> Array:
@@ -715,13 +733,46 @@ class ArmWorld(BulletWorld):
             ]
         )
 
+    def _tool_poses(self) -> Array:
+        """``g_ws`` and ``g_wt`` (each read-only) from one centre-of-mass read; ``g_ws``."""
+        (x, y, z), (r00, r01, r02, r10, r11, r12, r20, r21, r22) = self._tool_com_frame()
+        a, b = -self._tool_load.com_s_m[2], self._com_to_tip  # sensor and tip along z_s
+        poses = np.fromiter(
+            (
+                r00, r01, r02, x + a * r02, r10, r11, r12, y + a * r12,
+                r20, r21, r22, z + a * r22, 0.0, 0.0, 0.0, 1.0,
+                r00, r01, r02, x + b * r02, r10, r11, r12, y + b * r12,
+                r20, r21, r22, z + b * r22, 0.0, 0.0, 0.0, 1.0,
+            ),
+            float,
+            32,
+        ).reshape(2, 4, 4)  # fmt: skip
+        poses.setflags(write=False)
+        self._arrays["g_ws"], self._arrays["g_wt"] = poses[0], poses[1]
+        return poses[0]
+
     def sensor_pose(self) -> Array:
         """``g_ws`` (4x4): pose of the sensor (tool link) frame on the flange."""
-        return self._memo("g_ws", lambda: self._tool_axis_pose(-self._tool_load.com_s_m[2]))
+        return self._memo("g_ws", self._tool_poses)
 
     def tool_pose(self) -> Array:
         """``g_wt`` (4x4): pose of the tool-tip frame (sensor axes, origin at the tip apex)."""
-        return self._memo("g_wt", lambda: self._tool_axis_pose(self._com_to_tip))
+        pose = self._arrays.get("g_wt")
+        if pose is None:
+            self._tool_poses()
+            pose = self._arrays["g_wt"]
+        return pose
+
+    def tool_quaternion(self) -> Array:
+        """Unit quaternion (scalar first, ``w >= 0``) of the tool's rotation ``R_wt = R_ws``:
+        PyBullet's own, the one :meth:`tool_pose`'s rotation is built from."""
+
+        def compute() -> Array:
+            self._tool_com_frame()
+            w, x, y, z = unit_tuple(self._q_ws)
+            return np.array((w, x, y, z) if w >= 0.0 else (-w, -x, -y, -z))
+
+        return self._memo("q_wt", compute)
 
     def tool_twist(self) -> Array:
         """Twist ``[v; ω]`` (6,) of the tool tip, world frame (m/s, rad/s), from the simulator's
@@ -736,17 +787,23 @@ class ArmWorld(BulletWorld):
 
         return self._memo("twist", compute)
 
-    def _jacobian_at(self, q: list[float]) -> Array:
-        lin, ang = self._jacobian(q, self._zeros, self._zeros)
-        J = np.array([*lin, *ang])
-        if self._spec.base_yaw_rad != 0.0:  # PyBullet returns base axes
-            J[:3] = self._R_wb @ J[:3]
-            J[3:] = self._R_wb @ J[3:]
+    def _to_world_axes(self, J: Array) -> Array:
+        """Jacobians (..., 6, 7) from PyBullet's base axes to world axes, in place."""
+        if self._spec.base_yaw_rad != 0.0:
+            J[..., :3, :] = self._R_wb @ J[..., :3, :]
+            J[..., 3:, :] = self._R_wb @ J[..., 3:, :]
         return J
+
+    def _jacobian_at(self, q: Sequence[float]) -> Array:
+        lin, ang = self._jacobian(q, self._zeros, self._zeros)
+        return self._to_world_axes(np.array([*lin, *ang]))
 
     def tool_jacobian(self) -> Array:
         """``J`` (6 x 7): ``[v; ω] = J q̇`` of the tool tip, world frame."""
-        return self._memo("J", lambda: self._jacobian_at(self._joint_lists()[0]))
+        J = self._arrays.get("J")
+        if J is None:
+            J = self._jacobians()
+        return J
 
     def jdot_qdot(self) -> Array:
         """``J̇ q̇`` (6,): the tip's acceleration ``[a; α]`` at ``q̈ = 0`` (world, m/s², rad/s²).
@@ -755,22 +812,42 @@ class ArmWorld(BulletWorld):
         ``ε |q̇|_∞ = 1e-5 rad`` (truncation and round-off both near 1e-10 |q̇|²); two extra
         ``calculateJacobian`` calls. PyBullet's own Jacobian ignores the velocities it is given.
         """
+        jdqd = self._arrays.get("jdqd")
+        if jdqd is None:
+            self._jacobians()
+            jdqd = self._arrays["jdqd"]
+        return jdqd
 
-        def compute() -> Array:
-            q, qd = self._joint_lists()
-            speed = max(abs(v) for v in qd)
-            if speed == 0.0:
-                return np.zeros(6)
+    def _jacobians(self) -> Array:
+        """``J`` and ``J̇ q̇`` together (a controller reads both every tick), cached; ``J``."""
+        q, qd = self._joint_lists()
+        zeros = self._zeros
+        speed = max(map(abs, qd))
+        if speed == 0.0:
+            J = self._jacobian_at(q)
+            jdqd = np.zeros(6)
+        else:
             eps = 1e-5 / speed
             qp = [a + eps * b for a, b in zip(q, qd, strict=True)]
             qm = [a - eps * b for a, b in zip(q, qd, strict=True)]
-            return (self._jacobian_at(qp) - self._jacobian_at(qm)) @ np.array(qd) / (2.0 * eps)
-
-        return self._memo("jdqd", compute)
+            # one array: J(q), J(q + ε q̇), J(q - ε q̇)
+            rows = _flat(_flat(_flat(self._jacobian(x, zeros, zeros) for x in (q, qp, qm))))
+            Js = self._to_world_axes(np.fromiter(rows, float, 3 * 6 * DOF).reshape(3, 6, DOF))
+            J = Js[0]
+            jdqd = (Js[1] - Js[2]) @ self.joint_velocities() / (2.0 * eps)
+        J.setflags(write=False)
+        jdqd.setflags(write=False)
+        self._arrays["J"], self._arrays["jdqd"] = J, jdqd
+        return J
 
     def mass_matrix(self) -> Array:
         """Joint-space inertia ``M(q)`` (7 x 7, kg·m²), tool included."""
-        return self._memo("M", lambda: np.array(self._mass(self._joint_lists()[0])))
+        return self._memo(
+            "M",
+            lambda: np.fromiter(
+                _flat(self._mass(self._joint_lists()[0])), float, DOF * DOF
+            ).reshape(DOF, DOF),
+        )
 
     def bias_torques(self) -> Array:
         """``n(q, q̇)`` (7,), N·m: gravity + Coriolis + centrifugal torques, i.e. the inverse
@@ -787,21 +864,27 @@ class ArmWorld(BulletWorld):
         """Noise- and bias-free sensor reading (6,) of the last step (zero before the first):
         the wrench the tool exerts on the sensor, sensor frame, moment about the sensor origin."""
 
-        def compute() -> Array:
+        return self._memo("ft_exact", lambda: np.array(self._ft_exact_floats()))
+
+    def _ft_exact_floats(self) -> list[float]:
+        """:meth:`ft_exact` as floats (read once per step)."""
+        if self._ft is None:
             self._check_open()
             # link 7 on the tool, sensor axes, about the tool's centre of mass c = (0, 0, c_z):
             # about the sensor origin its moment is μ + c × f; the sensor feels the opposite
-            fx, fy, fz, mx, my, mz = self._sensor_state()[2]
+            if self._sensor_reaction is None:
+                self._read_joints()
+            fx, fy, fz, mx, my, mz = self._sensor_reaction  # type: ignore[misc]
             cz = self._tool_load.com_s_m[2]
-            return np.array([-fx, -fy, -fz, cz * fy - mx, -my - cz * fx, -mz])
-
-        return self._memo("ft_exact", compute)
+            self._ft = [-fx, -fy, -fz, cz * fy - mx, -my - cz * fx, -mz]
+        return self._ft
 
     def ft_raw(self) -> Array:
         """The F/T sensor's sample of the last step (6,): :meth:`ft_exact` plus the spec's bias
         and noise (one draw per step; repeated calls within a step return the same sample)."""
         return self._memo(
-            "ft_raw", lambda: self._spec.ft_noise.apply(self.ft_exact(), self._ft_rng)
+            "ft_raw",
+            lambda: np.array(self._spec.ft_noise.sample(self._ft_exact_floats(), self._ft_rng)),
         )
 
     def contact_state(self) -> ContactState:
@@ -859,14 +942,18 @@ class ArmWorld(BulletWorld):
         states = self._client.getLinkStates(
             self._robot_id, [i for i in _CAPSULE_LINK_POINTS if i >= 0], computeForwardKinematics=1
         )
-        points = [np.array(self._spec.base_position_m)]
-        points += [np.array(s[4]) for s in states]  # link frames: float32-rounded, ample here
-        flange = self.sensor_pose()[:3, 3]
-        tip = self.tool_pose()[:3, 3]
-        points += [flange.copy()]
+        # one array: base, the link frames (float32-rounded, ample here), flange, tip
+        points = np.array(
+            [
+                self._spec.base_position_m,
+                *(s[4] for s in states),
+                self.sensor_pose()[:3, 3],
+                self.tool_pose()[:3, 3],
+            ]
+        )
         capsules = [(points[k], points[k + 1], r) for k, r in enumerate(_CAPSULE_RADII_M)]
         tool = self._spec.tool
-        capsules.append((flange.copy(), tip.copy(), max(tool.shaft_radius_m, tool.tip_radius_m)))
+        capsules.append((points[4], points[5], max(tool.shaft_radius_m, tool.tip_radius_m)))
         return capsules
 
     def capsule_links(self) -> tuple[int, ...]:
