@@ -54,7 +54,7 @@ from zenoh_teleop.common.bilateral.control import RobotState
 from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import ConfigError, Scenario
-from zenoh_teleop.common.math.geometry import Array, rotx
+from zenoh_teleop.common.math.geometry import Array, Floats, rotx
 from zenoh_teleop.common.math.quaternion import Rows3x3, quat_from_matrix
 from zenoh_teleop.common.math.sampling import DueGate
 from zenoh_teleop.common.node.base import (
@@ -72,13 +72,7 @@ Rows3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[floa
 _R_MAP: Rows3 = tuple(tuple(row) for row in R_MAP.tolist())  # type: ignore[assignment]
 
 
-def _zeros() -> Array:
-    z = np.zeros(3)
-    z.setflags(write=False)
-    return z
-
-
-_ZEROS = _zeros()  # the arm's attitude channel: no angular velocity, no torque
+_ZEROS = (0.0, 0.0, 0.0)  # the arm's attitude channel: no angular velocity, no torque
 
 
 def _rotation_rows(g: Array) -> Rows3:
@@ -108,12 +102,6 @@ def _floats3(v: Array | Sequence[float]) -> tuple[float, float, float]:
     """A 3-vector of the bilateral layer (numpy array or tuple of floats) as floats."""
     x, y, z = v.tolist() if isinstance(v, np.ndarray) else v
     return float(x), float(y), float(z)
-
-
-def _channel_vector(v: tuple[float, float, float]) -> Array:
-    """A vector handed to the bilateral layer (its RobotState and Wrench fields): one place
-    decides the representation it takes."""
-    return np.array(v)
 
 
 def arm_world_spec(scenario: Scenario) -> ArmWorldSpec:
@@ -217,7 +205,8 @@ class ArmSlaveNode(EndpointNode):
         self._scale = arm.motion_scale
         self._home_o = np.array(arm.tool_home_o, dtype=float)
         self._q0 = -np.array(scenario.initial.master_p_co, dtype=float)
-        self._zeta = np.array(scenario.initial.slave_zeta_co, dtype=float)
+        zx, zy, zz = (float(z) for z in scenario.initial.slave_zeta_co)
+        self._zeta = (zx, zy, zz)
         w = self.world
         # Before its first step the F/T sensor has no sample, which after the tool-weight
         # compensation reads as a 2.9 N contact (it moved the EKF by cm): settle first.
@@ -258,7 +247,7 @@ class ArmSlaveNode(EndpointNode):
         return self.world.time_s - self._t0_s
 
     @property
-    def status_p_co(self) -> Array:
+    def status_p_co(self) -> Floats:
         return self._own.p_co
 
     def report_extra(self) -> dict[str, object]:
@@ -314,9 +303,7 @@ class ArmSlaveNode(EndpointNode):
         q0x, q0y, q0z = self._q0.tolist()
         wx, wy, wz = _apply(_R_MAP, vx, vy, vz)
         p_co = (-(q0x + s * dx), -(q0y + s * dy), -(q0z + s * dz))
-        return RobotState(
-            _channel_vector(p_co), self._zeta, _channel_vector((s * wx, s * wy, s * wz)), _ZEROS
-        )
+        return RobotState(p_co, self._zeta, (s * wx, s * wy, s * wz), _ZEROS)
 
     def tick(self) -> bytes:
         """One control period; returns the encoded outgoing state message."""
@@ -340,7 +327,7 @@ class ArmSlaveNode(EndpointNode):
         self.counters.ticks += 1
         # f_q = R_map R_ow h / s
         hx, hy, hz = _apply(_R_MAP, *_transpose_apply(R_wo, *cmd.h_w[:3].tolist()))
-        self._external = Wrench(_channel_vector((hx / s, hy / s, hz / s)), _ZEROS)
+        self._external = Wrench((hx / s, hy / s, hz / s), _ZEROS)
         self._own = self._channel_state(cmd.plan, cmd)
         self.endpoint.check_stability(t, own)
         if self._telemetry is not None and t + 1e-9 >= self._next_row_s:
@@ -364,11 +351,11 @@ class ArmSlaveNode(EndpointNode):
         return {
             "t": t,
             "wall": self._wall(),
-            "p_co": own.p_co.tolist(),
-            "zeta_co": own.zeta_co.tolist(),
+            "p_co": [float(x) for x in own.p_co],
+            "zeta_co": [float(x) for x in own.zeta_co],
             "p_co_true": [-(q0x + s * dx), -(q0y + s * dy), -(q0z + s * dz)],
-            "zeta_co_true": self._zeta.tolist(),
-            "f_ext": self._external.force.tolist(),
+            "zeta_co_true": list(self._zeta),
+            "f_ext": [float(x) for x in self._external.force],
             "tau_ext": [0.0, 0.0, 0.0],
             "n_features": ekf.innovation_stats.features_used if ekf is not None else 0,
             "tool_p_w": tool,

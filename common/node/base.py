@@ -101,7 +101,7 @@ class EndpointNode(ABC):
 
     @property
     @abstractmethod
-    def status_p_co(self) -> Array:
+    def status_p_co(self) -> Floats:
         """The node's position in channel form (``p_co``, m), for status lines."""
 
     @abstractmethod

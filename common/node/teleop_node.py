@@ -25,7 +25,13 @@ from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
 from zenoh_teleop.common.bilateral.messages import Role, peer_of
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import Scenario
-from zenoh_teleop.common.math.geometry import Array, pose_from_rotvec, so3_log, so3_log_rows
+from zenoh_teleop.common.math.geometry import (
+    Array,
+    Floats,
+    pose_from_rotvec,
+    so3_log,
+    so3_log_rows,
+)
 from zenoh_teleop.common.node.base import (
     CameraSnapshot,
     EndpointNode,
@@ -154,7 +160,7 @@ class TeleopNode(EndpointNode):
         return self.world.time_s
 
     @property
-    def status_p_co(self) -> Array:
+    def status_p_co(self) -> Floats:
         """The estimated target position in the camera frame (m), for status lines."""
         return self.observer.g_co[:3, 3]
 

@@ -383,7 +383,7 @@ def _status(node: EndpointNode, delays: Reservoir) -> dict[str, Any]:
     return {
         "role": node.role,
         "t": node.t_s,
-        "p_co": node.status_p_co.tolist(),
+        "p_co": [float(x) for x in node.status_p_co],
         "peer_delay_ms": delays.last * 1e3 if delays else None,
         "received": node.endpoint.counters.received,
         "mode": node.supervisor.mode,
