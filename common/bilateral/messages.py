@@ -56,10 +56,10 @@ import secrets
 import struct
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
 from types import MappingProxyType
-from typing import Final, Literal
+from typing import Final, Literal, NamedTuple
 
 import msgpack
 import numpy as np
@@ -109,13 +109,12 @@ class MessageEncodeError(ValueError):
     """A :class:`StateMessage` cannot be put on the wire (a programming error of the sender)."""
 
 
-# eq=False: the generated __eq__ would compare numpy arrays inside a tuple and raise.
-@dataclass(frozen=True, slots=True, eq=False)
-class StateMessage:
+class StateMessage(NamedTuple):
     """One node's state for one control period (units in the module table).
 
     Vectors are three floats each: decoded messages hold tuples (immutable, like the
-    read-only ``extra``); the encoder also takes numpy arrays of shape (3,).
+    read-only ``extra``); the encoder also takes numpy arrays of shape (3,). A NamedTuple:
+    immutable and built in a fraction of a frozen dataclass's time (twice per tick).
     """
 
     sid: str
@@ -130,7 +129,7 @@ class StateMessage:
     f: Vector
     tau: Vector
     mode: str = "engaged"
-    extra: Extra = field(default_factory=dict)
+    extra: Extra = MappingProxyType({})
     inc: int = 1
 
 

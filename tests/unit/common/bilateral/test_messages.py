@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import subprocess
 import sys
@@ -81,17 +80,17 @@ def decoder(**kwargs: Any) -> StateDecoder:
 
 
 def assert_same(a: StateMessage, b: StateMessage) -> None:
-    for f in dataclasses.fields(StateMessage):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        if f.name in VECTOR_KEYS:
+    for name in StateMessage._fields:
+        x, y = getattr(a, name), getattr(b, name)
+        if name in VECTOR_KEYS:
             # decoded vectors are tuples of three floats, equal to what was sent
             assert type(y) is tuple and len(y) == 3 and all(type(e) is float for e in y)
-            assert [float(e) for e in x] == list(y), f.name  # exact, not approximate
-        elif f.name == "extra":
+            assert [float(e) for e in x] == list(y), name  # exact, not approximate
+        elif name == "extra":
             assert dict(x) == dict(y)
         else:
-            assert x == y, f.name
-            assert type(x) is type(y), f.name
+            assert x == y, name
+            assert type(x) is type(y), name
 
 
 # ---------------------------------------------------------------- round trip
@@ -136,6 +135,7 @@ messages = st.builds(
         | st.lists(st.floats(-1e6, 1e6), max_size=MAX_EXTRA_LIST_LEN).map(tuple),
         max_size=MAX_EXTRA_ENTRIES,
     ),
+    inc=st.integers(1, 2**63 - 1),
 )
 
 
@@ -150,7 +150,7 @@ def test_round_trip_property(msg: StateMessage) -> None:
 def test_decoded_message_is_immutable() -> None:
     out = decoder().decode(encode(make_message(extra={"u": 1.0})), NOW)
     assert out is not None
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(AttributeError):
         out.seq = 3  # type: ignore[misc]
     with pytest.raises(TypeError):
         out.p[0] = 1.0  # type: ignore[index]
