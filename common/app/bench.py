@@ -397,7 +397,7 @@ def bench_link(seconds: float = 10.0, rate_hz: float = 500.0) -> dict[str, Any]:
 
 
 def _fields(msg: Any) -> dict[str, Any]:
-    return {name: getattr(msg, name) for name in msg.__slots__}
+    return dict(msg._asdict())
 
 
 def bench_bare_loop(seconds: float = 5.0, rate_hz: float = 500.0) -> dict[str, Any]:
