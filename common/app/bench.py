@@ -207,46 +207,28 @@ _SEND_TIME = struct.Struct("<d")  # the bare stream's payload starts with its se
 _ARRIVAL_TIMEOUT_S = 0.02  # a DROP publisher may lose a put; the loop then goes on
 
 
-def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
-    """One-way latency of the node state path vs a bare Zenoh put of the same bytes.
-
-    Two sessions in this process on loopback. Both streams are declared alike (REAL_TIME,
-    DROP, express; the mailboxes' subscriber) and sent in alternating blocks of 50 at
-    ``rate_hz``, so they see the same load. The loop thread sends, then waits for the
-    payload and works on it, as a node's tick works on what its mailbox collected. A latency
-    runs from the monotonic time taken first thing in the send to the one taken once the loop
-    holds the sent time. Project: a StateMessage built from the prepared vectors (tuples, as
-    a tick hands them) and coupling fields, encoded, put, received, decoded and validated.
-    Bare: the send time packed into as many prepared bytes, put, received, unpacked.
-    ``stages_us`` splits the latency.
-    """
+def _bench_streams(
+    a: Any,
+    b: Any,
+    n: int,
+    rate_hz: float,
+    fields: dict[str, Any],
+    bare_payload: bytearray,
+    project: _Stream,
+    bare: _Stream,
+) -> None:
+    """The two streams of :func:`bench_transport` over the session pair ``a`` -> ``b``."""
     from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
     from zenoh_teleop.common.transport.net import (
-        NetConfig,
         declare_state_publisher,
         declare_state_subscriber,
-        free_tcp_port,
-        open_session,
         wait_matched,
     )
 
     encode = StateEncoder().encode  # as a node does: one encoder, its layouts compiled once
     decode = StateDecoder(sid="bench", role="master").decode
-    # what a node's tick hands the encoder (three floats per vector); seq and times per message
-    fields: dict[str, Any] = {
-        k: tuple(map(float, v)) if k in _VECTOR_FIELDS else v
-        for k, v in _fields(_state_message(0, 0.0)).items()
-        if k not in ("seq", "t", "ts")
-    }
-    size = len(encode(_state_message(0, 0.0)))
-    bare_payload = bytearray(size)
     clock = time.monotonic
-    project, bare = _Stream(), _Stream()
     project_in, bare_in = _Inbox(), _Inbox()
-
-    port = free_tcp_port()
-    a = open_session(NetConfig(listen=(f"tcp/127.0.0.1:{port}",)))
-    b = open_session(NetConfig(connect=(f"tcp/127.0.0.1:{port}",)))
     subs = [
         declare_state_subscriber(b, "bench/project", project_in.on_sample),
         declare_state_subscriber(b, "bench/bare", bare_in.on_sample),
@@ -280,8 +262,47 @@ def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
     _paced(2 * n, rate_hz, lambda k: (send_project if (k // 50) % 2 == 0 else send_bare)(k))
     for sub in subs:
         sub.undeclare()
-    b.close()
-    a.close()
+
+
+def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
+    """One-way latency of the node state path vs a bare Zenoh put of the same bytes.
+
+    Two sessions in this process on loopback. Both streams are declared alike (REAL_TIME,
+    DROP, express; the mailboxes' subscriber) and sent in alternating blocks of 50 at
+    ``rate_hz``, so they see the same load. The loop thread sends, then waits for the
+    payload and works on it, as a node's tick works on what its mailbox collected. A latency
+    runs from the monotonic time taken first thing in the send to the one taken once the loop
+    holds the sent time. Project: a StateMessage built from the prepared vectors (tuples, as
+    a tick hands them) and coupling fields, encoded, put, received, decoded and validated.
+    Bare: the send time packed into as many prepared bytes, put, received, unpacked.
+    ``stages_us`` splits the latency.
+    """
+    from zenoh_teleop.common.bilateral.messages import encode
+    from zenoh_teleop.common.transport.net import NetConfig, free_tcp_port, open_session
+
+    # what a node's tick hands the encoder (three floats per vector); seq and times per message
+    fields: dict[str, Any] = {
+        k: tuple(map(float, v)) if k in _VECTOR_FIELDS else v
+        for k, v in _fields(_state_message(0, 0.0)).items()
+        if k not in ("seq", "t", "ts")
+    }
+    size = len(encode(_state_message(0, 0.0)))
+    bare_payload = bytearray(size)
+    project, bare = _Stream(), _Stream()
+
+    port = free_tcp_port()
+    a = open_session(NetConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        b = open_session(NetConfig(connect=(f"tcp/127.0.0.1:{port}",)))
+    except BaseException:
+        a.close()
+        raise
+    try:
+        _bench_streams(a, b, n, rate_hz, fields, bare_payload, project, bare)
+    finally:  # an error must not leave Zenoh's threads holding the process open
+        b.close()
+        a.close()
+
     p_med, p_p99 = median_p99(project.latency, 1e6)
     b_med, b_p99 = median_p99(bare.latency, 1e6)
     return {

@@ -275,3 +275,27 @@ def test_transport_bench_times_both_streams_in_the_same_stages() -> None:
     assert report["overhead_median_us"] == pytest.approx(
         report["project_median_us"] - report["bare_median_us"]
     )
+
+
+def test_transport_bench_closes_its_sessions_when_a_stream_fails(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from zenoh_teleop.common.app import bench
+    from zenoh_teleop.common.transport import net
+
+    opened: list[zenoh.Session] = []
+    real_open = net.open_session
+
+    def recording_open(*args: object, **kwargs: object) -> zenoh.Session:
+        session = real_open(*args, **kwargs)  # type: ignore[arg-type]
+        opened.append(session)
+        return session
+
+    def failing_streams(*args: object) -> None:
+        raise RuntimeError("a stream failed")
+
+    monkeypatch.setattr(net, "open_session", recording_open)
+    monkeypatch.setattr(bench, "_bench_streams", failing_streams)
+    with pytest.raises(RuntimeError, match="a stream failed"):
+        bench.bench_transport(n=10)
+    assert len(opened) == 2 and all(s.is_closed() for s in opened)
