@@ -630,6 +630,14 @@ class ArmWorld(BulletWorld):
             self._arrays[key] = value
         return value
 
+    def _filled(self, key: str, fill: Callable[[], object]) -> Array:
+        """The cached array ``key``; ``fill`` computes it with its siblings when missing."""
+        value = self._arrays.get(key)
+        if value is None:
+            fill()
+            value = self._arrays[key]
+        return value
+
     def _joint_lists(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Joint angles and rates of the current state as floats: one PyBullet read per step
         (:meth:`_read_joints`)."""
@@ -757,11 +765,7 @@ class ArmWorld(BulletWorld):
 
     def tool_pose(self) -> Array:
         """``g_wt`` (4x4): pose of the tool-tip frame (sensor axes, origin at the tip apex)."""
-        pose = self._arrays.get("g_wt")
-        if pose is None:
-            self._tool_poses()
-            pose = self._arrays["g_wt"]
-        return pose
+        return self._filled("g_wt", self._tool_poses)
 
     def tool_quaternion(self) -> Array:
         """Unit quaternion (scalar first, ``w >= 0``) of the tool's rotation ``R_wt = R_ws``:
@@ -800,10 +804,7 @@ class ArmWorld(BulletWorld):
 
     def tool_jacobian(self) -> Array:
         """``J`` (6 x 7): ``[v; ω] = J q̇`` of the tool tip, world frame."""
-        J = self._arrays.get("J")
-        if J is None:
-            J = self._jacobians()
-        return J
+        return self._filled("J", self._jacobians)
 
     def jdot_qdot(self) -> Array:
         """``J̇ q̇`` (6,): the tip's acceleration ``[a; α]`` at ``q̈ = 0`` (world, m/s², rad/s²).
@@ -812,11 +813,7 @@ class ArmWorld(BulletWorld):
         ``ε |q̇|_∞ = 1e-5 rad`` (truncation and round-off both near 1e-10 |q̇|²); two extra
         ``calculateJacobian`` calls. PyBullet's own Jacobian ignores the velocities it is given.
         """
-        jdqd = self._arrays.get("jdqd")
-        if jdqd is None:
-            self._jacobians()
-            jdqd = self._arrays["jdqd"]
-        return jdqd
+        return self._filled("jdqd", self._jacobians)
 
     def _jacobians(self) -> Array:
         """``J`` and ``J̇ q̇`` together (a controller reads both every tick), cached; ``J``."""
