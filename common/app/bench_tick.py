@@ -44,6 +44,7 @@ _QUADROTOR_PARTS = {
 }
 _ARM_READS = (
     "tool_pose",
+    "tool_quaternion",
     "ft_raw",
     "sensor_pose",
     "tool_jacobian",

@@ -911,8 +911,7 @@ def bench_sweep(
     """Time a whole sweep (pool start-up included) in a scratch folder.
 
     Returns ``points``, ``wall_s``, ``workers``, ``sim_s`` (simulated seconds reached, summed
-    over points) and ``sim_s_per_wall_s``. The issue's target: a 4 x 10 sweep of 30 s
-    points in at most 90 s on 2 workers.
+    over points) and ``sim_s_per_wall_s``.
     """
     import tempfile
 

@@ -194,12 +194,9 @@ class BilateralController:
         return out
 
     def energy_columns(self) -> dict[str, float]:
-        """:meth:`port_energy_j` as telemetry columns ``energy_pos``, ``energy_att``."""
+        """Net energy (J, summed over axes) that entered the channel at this port, per channel,
+        as telemetry columns ``energy_pos``, ``energy_att``."""
         return {f"energy_{channel}": law.energy.net_total_j for channel, law in self.laws.items()}
-
-    def port_energy_j(self) -> dict[str, float]:
-        """Net energy (J, summed over axes) that entered the channel at this port, per channel."""
-        return {channel: law.energy.net_total_j for channel, law in self.laws.items()}
 
 
 def _vec3(a: Array) -> Vec3:

@@ -31,7 +31,7 @@ body velocities are ``[v; ω]``).
 :class:`StateDecoder` validates everything (type, version, session, role, lengths, finiteness,
 physical bounds, incarnation, sequence order, timestamps) and never raises: a bad message is
 counted under a :class:`Rejection` reason and dropped. Validation runs on Python floats
-(``math.hypot``) and builds one read-only numpy array per message, because decode sits on the
+(``math.hypot``) and hands the vectors over as tuples of floats, because decode sits on the
 500 Hz control path. :class:`StateEncoder` writes the canonical form of
 :mod:`common.bilateral.wire_layout` (valid msgpack); once the decoder has accepted one message
 of a shape in full, the next ones of that shape are read with its precompiled layout (one
@@ -113,8 +113,7 @@ class StateMessage(NamedTuple):
     """One node's state for one control period (units in the module table).
 
     Vectors are three floats each: decoded messages hold tuples (immutable, like the
-    read-only ``extra``); the encoder also takes numpy arrays of shape (3,). A NamedTuple:
-    immutable and built in a fraction of a frozen dataclass's time (twice per tick).
+    read-only ``extra``); the encoder also takes numpy arrays of shape (3,).
     """
 
     sid: str
@@ -139,8 +138,8 @@ def new_incarnation() -> int:
 
 
 def _encode_vector(name: str, a: Vector) -> Floats:
-    if type(a) is tuple and len(a) == 3:
-        return a  # fast path: the tick's vectors (struct checks that they are numbers)
+    if type(a) is tuple and len(a) == 3 and all(type(e) is float for e in a):
+        return a  # the tick's vectors
     if type(a) is np.ndarray and a.shape == (3,) and a.dtype.kind == "f":
         return a.tolist()
     try:
@@ -226,7 +225,11 @@ class StateEncoder:
         ):
             return self._encode_checked(msg)
         p, zeta, vel, omega, f, tau = msg.p, msg.zeta, msg.vel, msg.omega, msg.f, msg.tau
-        if not len(p) == len(zeta) == len(vel) == len(omega) == len(f) == len(tau) == 3:
+        try:
+            three = len(p) == len(zeta) == len(vel) == len(omega) == len(f) == len(tau) == 3
+        except TypeError:  # not a sequence
+            three = False
+        if not three:
             return self._encode_checked(msg)  # names the vector
         numbers: list[float | int] = [seq, inc, msg.t, msg.ts, *p, *zeta, *vel, *omega, *f, *tau]
         for (_, n), value in zip(layout.extra, extra.values(), strict=True):

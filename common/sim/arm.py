@@ -729,18 +729,6 @@ class ArmWorld(BulletWorld):
             self._com = ((x, y, z), quat_rotation_tuple(self._q_ws))
         return self._com
 
-    def _tool_axis_pose(self, offset_m: float) -> Array:
-        """Pose with the tool's axes at ``offset_m`` along z_s from its centre of mass."""
-        (x, y, z), (r00, r01, r02, r10, r11, r12, r20, r21, r22) = self._tool_com_frame()
-        return np.array(
-            [
-                [r00, r01, r02, x + offset_m * r02],
-                [r10, r11, r12, y + offset_m * r12],
-                [r20, r21, r22, z + offset_m * r22],
-                [0.0, 0.0, 0.0, 1.0],
-            ]
-        )
-
     def _tool_poses(self) -> Array:
         """``g_ws`` and ``g_wt`` (each read-only) from one centre-of-mass read; ``g_ws``."""
         (x, y, z), (r00, r01, r02, r10, r11, r12, r20, r21, r22) = self._tool_com_frame()

@@ -366,16 +366,14 @@ class QuadrotorWorld(BulletWorld):
                 )
             fx, fy, fz = f.tolist()
             tx, ty, tz = t.tolist()
-        if not (
-            math.isfinite(fx)
-            and math.isfinite(fy)
-            and math.isfinite(fz)
-            and math.isfinite(tx)
-            and math.isfinite(ty)
-            and math.isfinite(tz)
-        ):
+        try:
+            finite = all(map(math.isfinite, (fx, fy, fz, tx, ty, tz)))
+        except TypeError:  # not numbers
+            finite = False
+        if not finite:
             raise ValueError(
-                f"body wrench must be finite, got force {force_b} and torque {torque_b}"
+                f"force_b and torque_b must be 3 finite numbers each, got {force_b!r} and "
+                f"{torque_b!r}"
             )
         self._force_b = (fx, fy, fz)
         self._rotate_force = fx != 0.0 or fy != 0.0

@@ -315,11 +315,9 @@ def declare_state_subscriber(
     """Subscriber for a control stream: ``callback(sample)`` runs on a Python thread of the
     subscriber's own, which zenoh-python hands each sample to.
 
-    Calling back on Zenoh's receive thread instead (``handlers.Callback(indirect=False)``)
-    saves that hand-off in one process but, with the publisher in another process as in a
-    run, it made the receiving 500 Hz loop's tick slower (median 250 against 163 us in three
-    of six paired runs, the p99 worse in four, 2 busy cores). Keep the subscriber referenced
-    and undeclare it from a loop.
+    Not Zenoh's receive thread (``handlers.Callback(indirect=False)``): with the publisher in
+    another process, calling back there made the receiving 500 Hz loop's tick slower. Keep
+    the subscriber referenced and undeclare it from a loop.
     """
     return session.declare_subscriber(key, callback)
 

@@ -25,6 +25,7 @@ from zenoh_teleop.common.bilateral.messages import (
     PhysicalBounds,
     Rejection,
     StateDecoder,
+    StateEncoder,
     StateMessage,
     encode,
     new_incarnation,
@@ -603,6 +604,9 @@ def test_counts_add_up_over_a_mixed_stream() -> None:
         ({"p": np.zeros(2)}, "p"),
         ({"tau": np.zeros((2, 3))}, "tau"),
         ({"vel": "abc"}, "vel"),
+        ({"p": ("a", "b", "c")}, "p"),
+        ({"zeta": 1.0}, "zeta"),
+        ({"f": None}, "f"),
         ({"extra": {f"k{i}": 0.0 for i in range(17)}}, "extra"),
         ({"extra": {"k": [0.0] * 17}}, "extra"),
         ({"extra": {"": 0.0}}, "extra"),
@@ -613,6 +617,26 @@ def test_counts_add_up_over_a_mixed_stream() -> None:
 def test_encode_rejects_malformed_messages(changes: dict[str, Any], field_name: str) -> None:
     with pytest.raises(MessageEncodeError, match=field_name):
         encode(make_message(**changes))
+
+
+@pytest.mark.parametrize(
+    ("changes", "field_name"),
+    [
+        ({"p": ("a", "b", "c")}, "p"),
+        ({"zeta": 1.0}, "zeta"),
+        ({"vel": (1.0, 2.0)}, "vel"),
+        ({"f": None}, "f"),
+        ({"seq": -1}, "seq"),
+        ({"extra": {"k": "str"}}, "extra"),
+    ],
+)
+def test_an_encoder_that_learned_a_layout_still_names_a_malformed_field(
+    changes: dict[str, Any], field_name: str
+) -> None:
+    encoder = StateEncoder()
+    encoder.encode(make_message(extra={"k": 1.0}))  # compiles the layout the fast path uses
+    with pytest.raises(MessageEncodeError, match=field_name):
+        encoder.encode(make_message(**{"extra": {"k": 1.0}, **changes}))
 
 
 def test_encode_accepts_array_likes() -> None:

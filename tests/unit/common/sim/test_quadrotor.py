@@ -248,6 +248,9 @@ def test_bad_wrench_and_step_arguments_are_rejected() -> None:
             w.apply_body_wrench(np.zeros(2), ZERO3)
         with pytest.raises(ValueError, match="finite"):
             w.apply_body_wrench(np.array([0.0, np.nan, 0.0]), ZERO3)
+        for bad in (("a", 0.0, 0.0), (None, 0.0, 0.0), (0.0, math.inf, 0.0)):
+            with pytest.raises(ValueError, match="force_b and torque_b must be 3 finite"):
+                w.apply_body_wrench(bad, (0.0, 0.0, 0.0))  # the tick's tuples too
         with pytest.raises(ValueError, match="n must be"):
             w.step(-1)
 
