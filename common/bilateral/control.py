@@ -37,7 +37,7 @@ from zenoh_teleop.common.bilateral.coupling import (
 )
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import ControlConfig
-from zenoh_teleop.common.math.geometry import Array, Floats, sk_vee, so3_exp
+from zenoh_teleop.common.math.geometry import Array, Floats, as_vec3, sk_vee, so3_exp
 
 CHANNELS = ("pos", "att")  # message field prefixes: "pos.e_in", "att.u", ...
 
@@ -71,11 +71,11 @@ class AttitudeCoordinationLaw:
     def torque(self, own: RobotState, peer: RobotState | None) -> Vec3:
         local = -(self.K_omega + self.damping) * np.asarray(own.omega, dtype=float)
         if peer is None:
-            return _vec3(local)
+            return as_vec3(local)
         R_own = so3_exp(own.zeta_co)
         R_peer = so3_exp(peer.zeta_co)
         coupling = R_peer @ sk_vee(R_peer.T @ R_own) - R_own @ sk_vee(R_own.T @ R_peer)
-        return _vec3(self.K_r * coupling + local)
+        return as_vec3(self.K_r * coupling + local)
 
 
 def channel_gains(
@@ -197,11 +197,6 @@ class BilateralController:
         """Net energy (J, summed over axes) that entered the channel at this port, per channel,
         as telemetry columns ``energy_pos``, ``energy_att``."""
         return {f"energy_{channel}": law.energy.net_total_j for channel, law in self.laws.items()}
-
-
-def _vec3(a: Array) -> Vec3:
-    x, y, z = a.tolist()
-    return (x, y, z)
 
 
 def _channel(state: RobotState, channel: str) -> tuple[Vec3, Floats]:

@@ -27,13 +27,14 @@ from dataclasses import dataclass
 
 from zenoh_teleop.common.bilateral.control import BilateralController, RobotState, damping_warnings
 from zenoh_teleop.common.bilateral.coupling import ZERO3, Vec3, per_axis
+from zenoh_teleop.common.bilateral.coupling.paper import damper_force
 from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.rebase import ReengageOffset
 from zenoh_teleop.common.bilateral.safety import CouplingSupervisor, Limits, default_peer_timeout_s
 from zenoh_teleop.common.bilateral.stability import StabilityMonitor, Verdict
 from zenoh_teleop.common.config import Scenario
-from zenoh_teleop.common.math.geometry import Floats
+from zenoh_teleop.common.math.geometry import Floats, as_vec3
 
 
 @dataclass
@@ -122,7 +123,7 @@ class CouplingEndpoint:
         self.torque_used = True
         self.last_control = Wrench(ZERO3, ZERO3)
         self._seq = 0
-        self._hold_pose = (_vec3(initial.p_co), _vec3(initial.zeta_co))
+        self._hold_pose = (as_vec3(initial.p_co), as_vec3(initial.zeta_co))
 
     @property
     def verdict(self) -> Verdict:
@@ -166,7 +167,7 @@ class CouplingEndpoint:
         alpha = self.supervisor.update(now, self.peer_received_wall_s, self.peer_alive, dt_s)
         mode = self.supervisor.mode
         if mode == "hold" and previous != "hold":
-            self._hold_pose = (_vec3(own.p_co), _vec3(own.zeta_co))
+            self._hold_pose = (as_vec3(own.p_co), as_vec3(own.zeta_co))
         elif mode == "align" and previous == "hold" and alpha == 0.0 and self.peer is not None:
             # only once the coupling had faded out: re-basing while α > 0 would drop the
             # coupling force α·K·gap in one tick; a shorter hold resumes its ramp from α
@@ -195,8 +196,8 @@ class CouplingEndpoint:
         """The hold controller's force and torque: damping ``-D v``, and the hold spring
         ``K (p - p_hold)`` where it acts (and their attitude counterparts)."""
         damping = self._hold_damping
-        hold_f = per_axis(_damper, damping, own.v)
-        hold_tau = per_axis(_damper, damping, own.omega)
+        hold_f = per_axis(damper_force, damping, own.v)
+        hold_tau = per_axis(damper_force, damping, own.omega)
         # the start-up ramp leaves the hold spring out: momentum-neutral (see
         # common.bilateral.safety)
         held = self.role == "slave" or self.supervisor.losses > 0
@@ -297,11 +298,6 @@ class CouplingEndpoint:
         }
 
 
-def _vec3(x: Floats) -> Vec3:
-    a, b, c = x
-    return (float(a), float(b), float(c))
-
-
 def _floats(x: Floats) -> list[float]:
     """A telemetry column's three floats."""
     return [float(e) for e in x]
@@ -320,10 +316,6 @@ def _blend(alpha: float, coupling: Floats, hold: Floats) -> Vec3:
         alpha * coupling[1] + beta * hold[1],
         alpha * coupling[2] + beta * hold[2],
     )
-
-
-def _damper(d: float, rate: float) -> float:
-    return -d * rate
 
 
 def _plus_spring(base: float, k: float, x: float, x_rest: float) -> float:

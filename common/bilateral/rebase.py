@@ -24,9 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from zenoh_teleop.common.math.geometry import Floats
-
-Vec3 = tuple[float, float, float]
+from zenoh_teleop.common.math.geometry import Floats, Vec3
 
 
 def _gap(own: Floats, peer: Floats) -> Vec3:

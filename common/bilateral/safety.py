@@ -40,9 +40,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from zenoh_teleop.common.math.geometry import Floats
-
-Vec3 = tuple[float, float, float]
+from zenoh_teleop.common.math.geometry import Floats, Vec3, as_vec3
 
 MODES = ("engaged", "hold", "align")
 
@@ -146,18 +144,13 @@ class Limits:
         """Saturated wrench (norms), with braking beyond the speed limits; True if limited.
 
         Three floats per vector (N, N m, m/s, rad/s) in and out."""
-        force, braked_f = _brake(_floats(force), v, self.max_speed_mps, self.brake_gain)
+        force, braked_f = _brake(as_vec3(force), v, self.max_speed_mps, self.brake_gain)
         torque, braked_t = _brake(
-            _floats(torque), omega, self.max_angular_speed_radps, self.brake_gain
+            as_vec3(torque), omega, self.max_angular_speed_radps, self.brake_gain
         )
         force, saturated_f = _saturate(force, self.max_force_n)
         torque, saturated_t = _saturate(torque, self.max_torque_nm)
         return force, torque, braked_f or braked_t or saturated_f or saturated_t
-
-
-def _floats(x: Floats) -> Vec3:
-    a, b, c = x
-    return (float(a), float(b), float(c))
 
 
 def _norm(x: Floats) -> float:

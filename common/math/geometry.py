@@ -27,6 +27,14 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 # a few floats (a 3- or 6-vector): a tuple on the control tick's path, or an array
 Floats = Sequence[float] | Array
+Vec3 = tuple[float, float, float]
+
+
+def as_vec3(x: Floats) -> Vec3:
+    """The three floats of a 3-vector (tuple, list or array)."""
+    a, b, c = x
+    return (float(a), float(b), float(c))
+
 
 _SMALL_ANGLE = 1e-6  # below this, Taylor series replace the closed forms (rad)
 

@@ -29,6 +29,7 @@ from zenoh_teleop.common.math.geometry import (
     Array,
     Floats,
     RigidMotion,
+    Vec3,
     compose_rt,
     inverse,
     rt_matrix,
@@ -38,8 +39,6 @@ from zenoh_teleop.common.math.geometry import (
     so3_log_rows,
 )
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
-
-Vec3 = tuple[float, float, float]
 
 
 class ObserverEstimate(NamedTuple):

@@ -38,9 +38,8 @@ import numpy as np
 
 from zenoh_teleop.common.bilateral.coupling.energy import PortEnergy
 from zenoh_teleop.common.config.errors import ConfigError
-from zenoh_teleop.common.math.geometry import Floats
+from zenoh_teleop.common.math.geometry import Floats, Vec3
 
-Vec3 = tuple[float, float, float]
 Fields = Mapping[str, tuple[float, ...]]
 SIDES: tuple[str, str] = ("master", "slave")
 

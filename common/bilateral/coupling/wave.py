@@ -54,13 +54,9 @@ from zenoh_teleop.common.bilateral.coupling.base import (
     Vec3,
     read_vec3,
 )
+from zenoh_teleop.common.math.geometry import as_vec3
 
 RESERVE_CAP_J = 1.0  # J per axis: bounds what a drift correction can release at once
-
-
-def _vec3(values: list[float]) -> Vec3:
-    x, y, z = values
-    return (x, y, z)
 
 
 def _master_axis(
@@ -124,7 +120,7 @@ class WaveMaster(CouplingLaw):
     def __init__(self, gains: CouplingGains) -> None:
         super().__init__("master")
         self.b = gains.wave_b
-        self.sqrt_2b: Vec3 = _vec3([math.sqrt(2.0 * b) for b in self.b])
+        self.sqrt_2b: Vec3 = as_vec3([math.sqrt(2.0 * b) for b in self.b])
         self.d = gains.damping
         self.v_received: Vec3 = ZERO3
         self.u: Vec3 = ZERO3
@@ -162,7 +158,7 @@ class WaveSlave(CouplingLaw):
     def __init__(self, gains: CouplingGains) -> None:
         super().__init__("slave")
         self.b = gains.wave_b
-        self.sqrt_2b: Vec3 = _vec3([math.sqrt(2.0 * b) for b in self.b])
+        self.sqrt_2b: Vec3 = as_vec3([math.sqrt(2.0 * b) for b in self.b])
         self.K_p, self.K_v, self.d = gains.K_p, gains.K_v, gains.damping
         self.drift_gain = gains.drift_gain
         self.u_received: Vec3 = ZERO3
@@ -183,7 +179,7 @@ class WaveSlave(CouplingLaw):
 
     def _force(self, own: ChannelSample, dt_s: float) -> Vec3:
         if self.q_w is None:
-            self.q_w = _vec3([float(x) for x in own.q])
+            self.q_w = as_vec3(own.q)
         U = self.U_received if self.U_received is not None else (None, None, None)
         axes = map(
             _slave_axis,
