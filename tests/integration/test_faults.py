@@ -62,6 +62,7 @@ SCENARIO_ARGS = (
 ROLE_ARGS = {"slave": tuple(a for o in SLAVE_OVERRIDES for a in ("--set", o))}
 SCENARIO = load_scenario("paper-experiment", OVERRIDES)
 M2S_S = SCENARIO.link.m2s_delay_s
+DWELL_S = SCENARIO.safety.reengage_dwell_s  # fresh state lasts this long in hold before align
 # 10 periods + 0.5 x 0.88 s + 0.25 s = 0.71 s (both nodes use the larger one-way delay)
 PEER_TIMEOUT_S = default_peer_timeout_s(
     SCENARIO.run.control_hz, max(M2S_S, SCENARIO.link.s2m_delay_s)
@@ -257,9 +258,9 @@ def test_slave_holds_during_a_fault_and_reengages_after(fault: Fault, node_rig: 
     # token is alive, are still its incarnation's: accepted, and the slave holds anyway).
     assert report["rejections"] == {}, figures
     if fault.name == "kill_master":
-        # seq restarted at 0 and was accepted at once: align one m2s delay after the new
-        # master engaged (then the ramp, which a stall may interrupt)
-        assert t_new_align - t_new_master <= M2S_S + DETECT_MARGIN_S, figures
+        # seq restarted at 0 and was accepted at once: align one m2s delay and the re-engage
+        # dwell after the new master engaged (then the ramp, which a stall may interrupt)
+        assert t_new_align - t_new_master <= M2S_S + DWELL_S + DETECT_MARGIN_S, figures
     # a hold shorter than the 10 ms between rows counts in the report but may show in no row
     assert report["link_losses"] >= modes.count("hold"), (report["link_losses"], figures)
 
