@@ -20,7 +20,7 @@ from zenoh_teleop.common.bilateral.messages import Role
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.operator_wire import OperatorFeedback, encode_feedback
 from zenoh_teleop.common.config import Scenario
-from zenoh_teleop.common.math.geometry import Array, Floats
+from zenoh_teleop.common.math.geometry import Floats, RigidMotion
 from zenoh_teleop.common.node.base import FeatureSource, RobotWorld, TelemetrySink
 from zenoh_teleop.common.node.teleop_node import TeleopNode
 
@@ -97,7 +97,7 @@ class LiveMasterNode(TeleopNode):
         self.feedback_sent += 1
         return payload
 
-    def _row(self, t: float, g_true: Array, own: Any) -> dict[str, object]:
+    def _row(self, t: float, g_true: RigidMotion, own: Any) -> dict[str, object]:
         row = super()._row(t, g_true, own)
         row["op_state"] = self.live.state
         row["op_gain"] = self.live.gain

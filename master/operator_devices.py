@@ -47,7 +47,7 @@ from zenoh_teleop.common.bilateral.live_operator import limit_norm
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.operator_wire import OperatorFeedback
 from zenoh_teleop.common.config import ConfigError, OperatorConfig
-from zenoh_teleop.common.math.geometry import Array, Floats
+from zenoh_teleop.common.math.geometry import Floats, RigidMotion
 
 RECORDING_KIND: Final = "operator_recording"
 Vec3 = tuple[float, float, float]
@@ -374,7 +374,7 @@ class RecordedOperator:
             )
         self._end_s = self._times[-1]
 
-    def wrench(self, t_s: float, g_co_true: Array, V_true: Floats) -> Wrench:
+    def wrench(self, t_s: float, g_co_true: RigidMotion, V_true: Floats) -> Wrench:
         i = bisect.bisect_right(self._times, t_s + 1e-9) - 1
         if i < 0 or t_s > self._end_s + 1e-9:
             return Wrench(np.zeros(3), np.zeros(3))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from zenoh_teleop.common.bilateral.models import OperatorModel, Wrench
 from zenoh_teleop.common.config import OperatorConfig
-from zenoh_teleop.common.math.geometry import Array, Floats
+from zenoh_teleop.common.math.geometry import Floats, RigidMotion
 
 
 class OperatorInput:
@@ -13,5 +13,5 @@ class OperatorInput:
     def __init__(self, cfg: OperatorConfig) -> None:
         self.model = OperatorModel(cfg)
 
-    def wrench(self, t_s: float, g_co_true: Array, V_true: Floats) -> Wrench:
+    def wrench(self, t_s: float, g_co_true: RigidMotion, V_true: Floats) -> Wrench:
         return self.model.wrench(t_s)

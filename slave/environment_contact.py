@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from zenoh_teleop.common.bilateral.models import EnvironmentModel, Wrench, rest_pose
 from zenoh_teleop.common.config import Scenario
-from zenoh_teleop.common.math.geometry import Array, Floats, so3_log_rows
+from zenoh_teleop.common.math.geometry import Floats, RigidMotion, so3_log_rows
 
 
 class EnvironmentContact:
@@ -14,8 +14,8 @@ class EnvironmentContact:
         rest_p, rest_zeta = rest_pose(scenario)
         self.model = EnvironmentModel(scenario.environment, rest_p, rest_zeta)
 
-    def wrench(self, t_s: float, g_co_true: Array, V_true: Floats) -> Wrench:
-        row0, row1, row2, _ = g_co_true.tolist()
+    def wrench(self, t_s: float, g_co_true: RigidMotion, V_true: Floats) -> Wrench:
+        (row0, row1, row2), p_co = g_co_true
         return self.model.force_on_robot(
-            (row0[3], row1[3], row2[3]), so3_log_rows(row0, row1, row2), V_true[:3], V_true[3:]
+            p_co, so3_log_rows(row0, row1, row2), V_true[:3], V_true[3:]
         )

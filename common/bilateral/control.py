@@ -40,6 +40,9 @@ from zenoh_teleop.common.config import ControlConfig
 from zenoh_teleop.common.math.geometry import Array, Floats, as_vec3, sk_vee, so3_exp
 
 CHANNELS = ("pos", "att")  # message field prefixes: "pos.e_in", "att.u", ...
+_MAX_ROUTES = 16  # field sets remembered by BilateralController.receive
+# per channel: its name, its law and the (bare name, message key) pairs of its fields
+_Routes = tuple[tuple[str, CouplingLaw, tuple[tuple[str, str], ...]], ...]
 
 
 class RobotState(NamedTuple):
@@ -146,22 +149,35 @@ class BilateralController:
         self._peer: RobotState | None = None
         # "pos.e_in" etc., per channel and bare name, so the outgoing fields build no strings
         self._field_names: dict[str, dict[str, str]] = {channel: {} for channel in self.laws}
+        self._routes: dict[tuple[str, ...], _Routes] = {}
 
     def receive(
         self, peer: RobotState, extra: Mapping[str, tuple[float, ...] | float], sent_at_s: float
     ) -> None:
         """Hand the controller a newer peer state and its extra fields (``pos.*``, ``att.*``)."""
         self._peer = peer
-        # one pass over the fields: "pos.e_in" -> fields["pos"]["e_in"]
-        fields: dict[str, dict[str, tuple[float, ...]]] = {channel: {} for channel in self.laws}
-        for k, v in extra.items():
-            channel, _, name = k.partition(".")
-            bucket = fields.get(channel)
-            if bucket is not None and name:
-                bucket[name] = v if isinstance(v, tuple) else (float(v),)
-        for channel, law in self.laws.items():
+        keys = tuple(extra)
+        routes = self._routes.get(keys)
+        if routes is None:
+            routes = self._route(keys)
+        for channel, law, names in routes:
             q, qdot = _channel(peer, channel)
-            law.receive(fields[channel], ChannelSample(q, qdot), sent_at_s)
+            fields = {bare: extra[key] for bare, key in names}  # "pos.e_in" -> "e_in"
+            law.receive(fields, ChannelSample(q, qdot), sent_at_s)
+
+    def _route(self, keys: tuple[str, ...]) -> _Routes:
+        """Which extra fields go to which channel's law, under their bare names (kept per
+        field set: a peer sends the same names every period)."""
+        split = [(key, *key.partition(".")) for key in keys]  # (key, prefix, ".", bare)
+        routes = tuple(
+            (channel, law, tuple((bare, key) for key, prefix, _, bare in split
+                                 if prefix == channel and bare))
+            for channel, law in self.laws.items()
+        )  # fmt: skip
+        if len(self._routes) >= _MAX_ROUTES:  # a peer cycling through field sets
+            self._routes.clear()
+        self._routes[keys] = routes
+        return routes
 
     def wrench(self, own: RobotState, dt_s: float, torque_used: bool = True) -> Wrench:
         """Control wrench on this side's robot for the coming period (body frame).

@@ -221,22 +221,12 @@ class CouplingEndpoint:
 
     def message(self, t_s: float, own: RobotState, external: Wrench) -> bytes:
         """This side's encoded state for the period (``external``: what acts on the robot)."""
+        # positional: a NamedTuple built from keywords costs twice as much
         msg = StateMessage(
-            sid=self.sid,
-            role=self.role,
-            seq=self._seq,
-            t=self._wall(),
-            ts=t_s,
-            p=own.p_co,
-            zeta=own.zeta_co,
-            vel=own.v,
-            omega=own.omega,
-            f=external.force,
-            tau=external.torque,
-            mode=self.supervisor.mode,
-            extra=self._outgoing_extra(),
-            inc=self.incarnation,
-        )
+            self.sid, self.role, self._seq, self._wall(), t_s,
+            own.p_co, own.zeta_co, own.v, own.omega, external.force, external.torque,
+            self.supervisor.mode, self._outgoing_extra(), self.incarnation,
+        )  # fmt: skip
         self._seq += 1
         self.counters.sent += 1
         return self.encoder.encode(msg)
@@ -300,7 +290,7 @@ class CouplingEndpoint:
 
 def _floats(x: Floats) -> list[float]:
     """A telemetry column's three floats."""
-    return [float(e) for e in x]
+    return list(map(float, x))
 
 
 def _plus_zero(x: Floats) -> Vec3:

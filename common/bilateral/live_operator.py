@@ -32,7 +32,7 @@ import numpy as np
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.operator_wire import OperatorInputDecoder, OperatorInputMessage
 from zenoh_teleop.common.config import OperatorConfig
-from zenoh_teleop.common.math.geometry import Array, Floats
+from zenoh_teleop.common.math.geometry import Array, Floats, RigidMotion
 
 
 def limit_norm(v: Array, limit: float) -> Array:
@@ -81,7 +81,7 @@ class LiveOperator:
             return 1.0
         return (timeout - age) / ramp
 
-    def wrench(self, t_s: float, g_co_true: Array, V_true: Floats) -> Wrench:
+    def wrench(self, t_s: float, g_co_true: RigidMotion, V_true: Floats) -> Wrench:
         """The applied operator wrench for this control period (body frame, N and N m)."""
         now = self._wall()
         target = self.target_gain(now)

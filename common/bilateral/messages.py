@@ -59,7 +59,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
 from types import MappingProxyType
-from typing import Final, Literal, NamedTuple
+from typing import Final, Literal, NamedTuple, cast
 
 import msgpack
 import numpy as np
@@ -655,7 +655,8 @@ class StateDecoder:
         """A message of a learned layout: the same checks as :meth:`_decode_full`, on the
         numbers only (the layout fixes everything else). Returns None where the full decoder
         must decide (a number out of its range: it names the reason)."""
-        seq, inc, t, ts = numbers[:N_HEAD]
+        # the layout reads seq and inc as ints (uint 64), t and ts as floats: no conversion
+        seq, inc, t, ts = cast(tuple[int, int, float, float], numbers[:N_HEAD])
         b = self._bounds
         if not (
             seq <= MAX_SEQ
@@ -676,9 +677,9 @@ class StateDecoder:
             if not math.hypot(*numbers[N_HEAD + N_VECTORS :]) <= b.extra_abs:
                 return None
             extra = MappingProxyType(layout.extra_values(numbers))
-        self._admit(int(seq), int(inc), float(t), now_wall_s)
+        self._admit(seq, inc, t, now_wall_s)
         return StateMessage(
-            layout.sid, layout.role, int(seq), float(t), float(ts),
+            layout.sid, layout.role, seq, t, ts,
             numbers[4:7], numbers[7:10], numbers[10:13],
             numbers[13:16], numbers[16:19], numbers[19:22],
             layout.mode, extra, int(inc),

@@ -57,7 +57,8 @@ class SeqWindow:
             return None
         if seq <= self.last_seq:
             return None if self._resync_due(seq, t, now) else "stale"
-        allowed = self.spec.max_rate_hz * max(t - self._last_t, 0.0) + self.spec.slack
+        elapsed = t - self._last_t
+        allowed = self.spec.max_rate_hz * (0.0 if elapsed < 0.0 else elapsed) + self.spec.slack
         return "jump" if seq - self.last_seq > allowed else None
 
     def accept(self, seq: int, t: float, now: float) -> None:

@@ -61,7 +61,8 @@ class StabilityMonitor:
         if self._window_start_s is None:
             self._window_start_s = t_s
         if t_s - self._window_start_s < cfg.window_s:
-            self._window_peak_j = max(self._window_peak_j, kinetic_j)
+            if kinetic_j > self._window_peak_j:  # max(), without the builtin call
+                self._window_peak_j = kinetic_j
             return
         peak = self._window_peak_j
         previous = self._previous_peak_j

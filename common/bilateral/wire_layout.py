@@ -6,8 +6,9 @@ keys in the order of :data:`TOP_KEYS`, every float as msgpack float 64 (``0xcb``
 ``inc`` as uint 64 (``0xcf``), the shortest msgpack headers for strings, arrays and maps. That
 is valid msgpack, which any decoder reads. A :class:`WireLayout` compiles such a shape into one
 big-endian ``struct`` format that alternates a constant byte run and a number,
-``s d s d ... s d s``: writing is one ``pack`` of the interleaved constants and numbers,
-reading is one ``unpack`` plus one tuple comparison of the constant runs (``values[0::2]``).
+``s d s d ... s d s``: writing is one ``pack`` of the interleaved constants and numbers;
+reading checks every constant byte at once (the message as one integer, masked, compared with
+the layout's) and unpacks the numbers alone (the constant runs read as pad bytes).
 Bytes that do not match a layout are left to the full decoder in
 :mod:`common.bilateral.messages`, which also decides every rejection.
 
@@ -16,6 +17,7 @@ Pure: standard library and msgpack only.
 
 from __future__ import annotations
 
+import re
 import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -134,10 +136,30 @@ class WireLayout:
         """The numbers of ``data`` if it is a message of this layout, else None."""
         if len(data) != self.packer.size:
             return None
-        values = self.packer.unpack(data)
-        if values[0::2] != self.consts:
+        # every constant byte at once: the message as one integer, the numbers masked out
+        mask, constants = self._constant_bits
+        if int.from_bytes(data, "big") & mask != constants:
             return None
-        return values[1::2]
+        return self._reader.unpack(data)
+
+    @cached_property
+    def _reader(self) -> struct.Struct:
+        """The numbers alone: the constant runs read as pad bytes."""
+        kinds = re.findall(r"\d+s([dQ])", self.packer.format)  # each number's type
+        fmt = "".join(f"{len(c)}x{k}" for c, k in zip(self.consts, kinds, strict=False))
+        return struct.Struct(f">{fmt}{len(self.consts[-1])}x")
+
+    @cached_property
+    def _constant_bits(self) -> tuple[int, int]:
+        """(mask, value): ``int.from_bytes(message) & mask == value`` for this layout's
+        constants; the mask is zero over the numbers."""
+        mask = bytearray()
+        for const in self.consts[:-1]:
+            mask += b"\xff" * len(const) + bytes(8)
+        mask += b"\xff" * len(self.consts[-1])
+        template = b"".join(c + bytes(8) for c in self.consts[:-1]) + self.consts[-1]
+        m = int.from_bytes(mask, "big")
+        return m, int.from_bytes(template, "big") & m
 
     def extra_values(self, numbers: Sequence[float]) -> dict[str, float | tuple[float, ...]]:
         """The extra fields of a message's numbers (as :meth:`unpack` returns them)."""

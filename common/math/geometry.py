@@ -132,7 +132,10 @@ def so3_log_rows(
     r00, r01, r02 = row0[0], row0[1], row0[2]
     r10, r11, r12 = row1[0], row1[1], row1[2]
     r20, r21, r22 = row2[0], row2[1], row2[2]
-    cos_theta = min(1.0, max(-1.0, 0.5 * (r00 + r11 + r22 - 1.0)))
+    # min(1.0, max(-1.0, ·)) written out (NaN gives -1.0 alike): builtin calls cost more
+    trace_cos = 0.5 * (r00 + r11 + r22 - 1.0)
+    trace_cos = trace_cos if trace_cos > -1.0 else -1.0
+    cos_theta = trace_cos if trace_cos < 1.0 else 1.0
     # s = sk(R)^∨ = sin(θ) ξ
     s0, s1, s2 = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)
     sin_theta = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)

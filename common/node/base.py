@@ -17,7 +17,7 @@ from zenoh_teleop.common.bilateral.messages import Role, StateDecoder, StateMess
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.safety import CouplingSupervisor
 from zenoh_teleop.common.bilateral.stability import Verdict
-from zenoh_teleop.common.math.geometry import Array, Floats
+from zenoh_teleop.common.math.geometry import Array, Floats, RigidMotion
 from zenoh_teleop.common.vision.camera import FeatureFrame, PinholeCamera
 
 TelemetrySink = Callable[[dict[str, Any]], None]
@@ -26,8 +26,9 @@ TelemetrySink = Callable[[dict[str, Any]], None]
 class ExternalWrench(Protocol):
     """What acts on the robot from outside the controller (operator or environment)."""
 
-    def wrench(self, t_s: float, g_co_true: Array, V_true: Floats) -> Wrench:
-        """``V_true``: the true body velocity ``[v; ω]`` (six floats, m/s and rad/s)."""
+    def wrench(self, t_s: float, g_co_true: RigidMotion, V_true: Floats) -> Wrench:
+        """``g_co_true``: the true relative pose as rotation rows and translation (m);
+        ``V_true``: the true body velocity ``[v; ω]`` (six floats, m/s and rad/s)."""
 
 
 class FeatureSource(Protocol):
@@ -51,7 +52,9 @@ class RobotWorld(Protocol):
 
     def relative_pose(self) -> Array: ...
 
-    def body_velocity(self) -> Array: ...
+    def relative_motion(self) -> RigidMotion: ...
+
+    def body_velocity(self) -> Floats: ...
 
     def apply_body_wrench(self, force_b: Floats, torque_b: Floats) -> None: ...
 

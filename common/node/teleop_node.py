@@ -28,7 +28,9 @@ from zenoh_teleop.common.config import Scenario
 from zenoh_teleop.common.math.geometry import (
     Array,
     Floats,
+    RigidMotion,
     pose_from_rotvec,
+    rt_matrix,
     so3_log,
     so3_log_rows,
 )
@@ -104,7 +106,7 @@ class TeleopNode(EndpointNode):
             min_points=scenario.observer.min_points,
         )
         g_est = self.observer.g_co
-        self._V_meas: list[float] = world.body_velocity().tolist()  # V^b_wc, m/s and rad/s
+        self._V_meas: Floats = world.body_velocity()  # V^b_wc, m/s and rad/s
         self.endpoint = CouplingEndpoint(
             role,
             sid,
@@ -166,18 +168,11 @@ class TeleopNode(EndpointNode):
 
     def tick(self) -> bytes:
         """One control period; returns the encoded outgoing state message."""
-        t = self.world.time_s
-        g_true = self.world.relative_pose()
+        world = self.world
+        t = world.time_s
+        g_true = world.relative_motion()
         if t + 1e-9 >= self._next_frame_s:
-            frame = self.features.capture(g_true, t)
-            self._last_frame = frame
-            self._feature_count = frame.count
-            if self._snapshot_times and t + 1e-9 >= self._snapshot_times[0]:
-                self._take_snapshot(frame)
-            self.observer.correct(frame)
-            self.counters.frames += 1
-            self.counters.frames_without_features = self.observer.frames_without_features
-            self._next_frame_s += self.frame_period_s
+            self._take_frame(t, g_true)
         V_meas = self._V_meas
         est = self.observer.estimate(V_meas)
         if self._measured_velocity:
@@ -189,13 +184,11 @@ class TeleopNode(EndpointNode):
         external = self.external.wrench(t, g_true, V_meas)
         (f0, f1, f2), (ef0, ef1, ef2) = control.force, external.force
         (t0, t1, t2), (et0, et1, et2) = control.torque, external.torque
-        self.world.apply_body_wrench((f0 + ef0, f1 + ef1, f2 + ef2), (t0 + et0, t1 + et1, t2 + et2))
-        self.world.step(self.substeps)
-        V_next = self.world.body_velocity().tolist()
+        world.apply_body_wrench((f0 + ef0, f1 + ef1, f2 + ef2), (t0 + et0, t1 + et1, t2 + et2))
+        world.step(self.substeps)
+        V_next = world.body_velocity()
         # trapezoidal odometry over the period: the observer sees the mean body velocity
-        self.observer.predict(
-            [0.5 * (a + b) for a, b in zip(V_meas, V_next, strict=True)], self.dt_s
-        )
+        self.observer.predict(tuple(map(_midpoint, V_meas, V_next)), self.dt_s)
         self._V_meas = V_next
         self.last_external = external
         self.counters.ticks += 1
@@ -204,6 +197,18 @@ class TeleopNode(EndpointNode):
             self._next_row_s += self.telemetry_period_s
             self._telemetry(self._row(t, g_true, own))
         return self.endpoint.message(t, own, external)
+
+    def _take_frame(self, t: float, g_true: RigidMotion) -> None:
+        """Capture the frame due at ``t`` (s) and correct the observer with it."""
+        frame = self.features.capture(rt_matrix(g_true), t)
+        self._last_frame = frame
+        self._feature_count = frame.count
+        if self._snapshot_times and t + 1e-9 >= self._snapshot_times[0]:
+            self._take_snapshot(frame)
+        self.observer.correct(frame)
+        self.counters.frames += 1
+        self.counters.frames_without_features = self.observer.frames_without_features
+        self._next_frame_s += self.frame_period_s
 
     def _take_snapshot(self, frame: FeatureFrame) -> None:
         """Keep the frame's image with detected and predicted (before correction) points."""
@@ -217,23 +222,27 @@ class TeleopNode(EndpointNode):
             CameraSnapshot(self.world.time_s, image.copy(), frame.pixels.copy(), predicted)
         )
 
-    def _row(self, t: float, g_true: Array, own: RobotState) -> dict[str, object]:
-        row0, row1, row2, _ = g_true.tolist()
+    def _row(self, t: float, g_true: RigidMotion, own: RobotState) -> dict[str, object]:
+        (row0, row1, row2), p_true = g_true
         return {
             "t": t,
             "wall": self._wall(),
-            "p_co": [float(x) for x in own.p_co],
-            "zeta_co": [float(x) for x in own.zeta_co],
-            "p_co_true": [row0[3], row1[3], row2[3]],
+            "p_co": list(map(float, own.p_co)),
+            "zeta_co": list(map(float, own.zeta_co)),
+            "p_co_true": list(p_true),
             "zeta_co_true": list(so3_log_rows(row0, row1, row2)),
-            "f_ext": [float(x) for x in self.last_external.force],
-            "tau_ext": [float(x) for x in self.last_external.torque],
+            "f_ext": list(map(float, self.last_external.force)),
+            "tau_ext": list(map(float, self.last_external.torque)),
             "n_features": self._feature_count,
             **self.endpoint.telemetry_columns(own),
         }
 
     def close(self) -> None:
         self.world.close()
+
+
+def _midpoint(a: float, b: float) -> float:
+    return 0.5 * (a + b)
 
 
 class _LatestPayload:

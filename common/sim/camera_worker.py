@@ -76,7 +76,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zenoh_teleop.common.config.errors import ConfigError
-from zenoh_teleop.common.math.geometry import Array, Floats, make_pose, rotz
+from zenoh_teleop.common.math.geometry import Array, Floats, RigidMotion, make_pose, rotz
 from zenoh_teleop.common.math.stats import median_p99
 from zenoh_teleop.common.sim.frame_stream import (
     FrameStreamer,
@@ -587,7 +587,8 @@ class WorldWithCamera:
         self.wrapped = world
         self.camera = camera
         self.relative_pose: Callable[[], Array] = world.relative_pose
-        self.body_velocity: Callable[[], Array] = world.body_velocity
+        self.relative_motion: Callable[[], RigidMotion] = world.relative_motion
+        self.body_velocity: Callable[[], Floats] = world.body_velocity
         self.apply_body_wrench: Callable[[Floats, Floats], None] = world.apply_body_wrench
         self.step: Callable[..., None] = world.step
 

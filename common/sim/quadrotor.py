@@ -34,7 +34,15 @@ import numpy as np
 
 from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import is_finite_real
-from zenoh_teleop.common.math.geometry import Array, Floats, inverse, make_pose, rotz
+from zenoh_teleop.common.math.geometry import (
+    Array,
+    Floats,
+    RigidMotion,
+    inverse,
+    make_pose,
+    rotz,
+    rt_matrix,
+)
 from zenoh_teleop.common.sim.quiet import silenced_c_output
 from zenoh_teleop.common.sim.world import BulletWorld
 
@@ -194,8 +202,8 @@ class QuadrotorWorld(BulletWorld):
         self._joint_forces = [0.0, 0.0, 0.0, 0.0]
         self._rotate_force = False  # True while the held force has body x/y components
         self._wrench_zero = True
-        self._q: list[float] | None = None  # cached joint positions/velocities, None = stale
-        self._qd: list[float] = []
+        self._q: Sequence[float] | None = None  # cached joint positions/velocities, None = stale
+        self._qd: Sequence[float] = ()
 
     def _create_target(self) -> int:
         c = self._client
@@ -275,14 +283,13 @@ class QuadrotorWorld(BulletWorld):
 
     # ------------------------------------------------------------------ state
 
-    def _state(self) -> tuple[list[float], list[float]]:
+    def _state(self) -> tuple[Sequence[float], Sequence[float]]:
         """Joint positions [x, y, z, ψ] (m, rad) and velocities, read once per step."""
         if self._q is None:
             if self._closed:
                 raise RuntimeError("QuadrotorWorld is closed")
-            states = self._joint_states()
-            self._q = [s[0] for s in states]
-            self._qd = [s[1] for s in states]
+            # (position, velocity, reaction wrench, motor torque) per joint, transposed
+            self._q, self._qd, _, _ = zip(*self._joint_states(), strict=True)
         return self._q, self._qd
 
     @property
@@ -319,25 +326,22 @@ class QuadrotorWorld(BulletWorld):
 
     def relative_pose(self) -> Array:
         """True ``g_co = inverse(g_wc) @ g_wo`` (4x4); its rotation is ``Rz(-ψ)``."""
+        return rt_matrix(self.relative_motion())
+
+    def relative_motion(self) -> RigidMotion:
+        """:meth:`relative_pose` as rotation rows and translation (m), floats: the tick's path."""
         q, _ = self._state()
         c, s = math.cos(q[3]), math.sin(q[3])
         # R_co = R_wcᵀ R_wo = Rz(-ψ); p_co = -R_wcᵀ p_wc (the target sits at the origin).
         x, y, z = q[0], q[1], q[2]
-        return np.array(
-            [
-                [c, s, 0.0, -(c * x - s * y)],
-                [-s, c, 0.0, s * x + c * y],
-                [0.0, 0.0, 1.0, z],
-                [0.0, 0.0, 0.0, 1.0],
-            ]
-        )
+        return ((c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0)), (-(c * x - s * y), s * x + c * y, z)
 
-    def body_velocity(self) -> Array:
-        """``V^b_wc = [v; ω]`` (6,) in the camera frame, m/s and rad/s."""
+    def body_velocity(self) -> tuple[float, float, float, float, float, float]:
+        """``V^b_wc = [v; ω]`` in the camera frame, six floats, m/s and rad/s."""
         q, qd = self._state()
         c, s = math.cos(q[3]), math.sin(q[3])
         vx, vy, vz = qd[0], qd[1], qd[2]
-        return np.array([c * vx - s * vy, -s * vx - c * vy, -vz, 0.0, 0.0, qd[3]])
+        return (c * vx - s * vy, -s * vx - c * vy, -vz, 0.0, 0.0, qd[3])
 
     # ---------------------------------------------------------------- actuation
 

@@ -21,6 +21,8 @@ and control rates, so the paper's gain keeps its meaning and the update is stabl
 from __future__ import annotations
 
 import math
+from itertools import repeat
+from operator import mul
 from typing import NamedTuple
 
 import numpy as np
@@ -80,6 +82,7 @@ class VisualMotionObserver:
         self._gain = self.gain.tolist()
         self._correction_velocity = [0.0] * 6  # K_e e at the latest step (1/s units)
         self._decay_dt_s, self._decay = math.nan, [1.0] * 6  # exp(-K_e dt) of the last dt
+        self._removed = [0.0] * 6  # 1 - exp(-K_e dt)
 
     def correct(self, frame: FeatureFrame) -> bool:
         """Measure ``e_e`` from a frame (eq. 4). Returns False if it had too few points.
@@ -125,14 +128,17 @@ class VisualMotionObserver:
         """Advance the estimate by ``dt_s`` with the camera body velocity ``V_wc = [v; ω]``
         (six floats, m/s and rad/s)."""
         if dt_s != self._decay_dt_s:  # the control period is fixed: one exp per run
-            self._decay_dt_s, self._decay = dt_s, np.exp(-self.gain * dt_s).tolist()
+            decay = np.exp(-self.gain * dt_s).tolist()
+            self._decay_dt_s, self._decay = dt_s, decay
+            self._removed = [1.0 - k for k in decay]
         error = self.error
+        # elementwise products through map(mul, ...): no Python frame per element
         # ∫ K_e e dt over the step, K_e e now, and the error propagated: e <- exp(-K_e dt) e
-        correction = [(1.0 - k) * e for k, e in zip(self._decay, error, strict=True)]
-        self._correction_velocity = [g * e for g, e in zip(self._gain, error, strict=True)]
-        self.error = [k * e for k, e in zip(self._decay, error, strict=True)]
-        motion = se3_exp_rt([-x * dt_s for x in V_wc])
-        self._motion = compose_rt(compose_rt(motion, self._motion), se3_exp_rt(correction))
+        correction = se3_exp_rt(tuple(map(mul, self._removed, error)))
+        self._correction_velocity = list(map(mul, self._gain, error))
+        self.error = list(map(mul, self._decay, error))
+        motion = se3_exp_rt(tuple(map(mul, V_wc, repeat(-dt_s, 6))))  # -V dt
+        self._motion = compose_rt(compose_rt(motion, self._motion), correction)
         self._g_co = None
 
     def estimate(self, V_wc: Floats) -> ObserverEstimate:
@@ -151,11 +157,11 @@ class VisualMotionObserver:
         l1 = row1[0] * c[0] + row1[1] * c[1] + row1[2] * c[2] + (p2 * w0 - p0 * w2)
         l2 = row2[0] * c[0] + row2[1] * c[1] + row2[2] * c[2] + (p0 * w1 - p1 * w0)
         V = V_wc
-        return ObserverEstimate(
-            p_co=(p0, p1, p2),
-            zeta_co=so3_log_rows(row0, row1, row2),
-            v=(V[0] - l0, V[1] - l1, V[2] - l2),
-            omega=(V[3] - w0, V[4] - w1, V[5] - w2),
+        return ObserverEstimate(  # p_co, zeta_co, v, omega
+            (p0, p1, p2),
+            so3_log_rows(row0, row1, row2),
+            (V[0] - l0, V[1] - l1, V[2] - l2),
+            (V[3] - w0, V[4] - w1, V[5] - w2),
         )
 
     def error_to(self, g_co_true: Array) -> tuple[float, float]:

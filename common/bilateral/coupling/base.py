@@ -40,7 +40,7 @@ from zenoh_teleop.common.bilateral.coupling.energy import PortEnergy
 from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.geometry import Floats, Vec3
 
-Fields = Mapping[str, tuple[float, ...]]
+Fields = Mapping[str, tuple[float, ...] | float]  # a peer's extra fields, bare names
 SIDES: tuple[str, str] = ("master", "slave")
 
 
@@ -152,7 +152,7 @@ def read_vec3(fields_: Fields, name: str) -> Vec3 | None:
         x, y, z = value
         if type(x) is float and type(y) is float and type(z) is float:
             finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
-            return (x, y, z) if finite else None
+            return value if finite else None
     if not isinstance(value, tuple | list) or len(value) != 3:
         return None
     try:

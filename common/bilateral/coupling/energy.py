@@ -51,15 +51,16 @@ class PortEnergy:
         (i0, i1, i2), (o0, o1, o2) = self.e_in, self.e_out
         (f0, f1, f2), (v0, v1, v2) = self._force, qdot
         p0, p1, p2 = -f0 * v0, -f1 * v1, -f2 * v2
+        # max(p, 0.0) and max(-p, 0.0), written out: a builtin call costs more than the rest
         self.e_in = (
-            i0 + max(p0, 0.0) * dt_s,
-            i1 + max(p1, 0.0) * dt_s,
-            i2 + max(p2, 0.0) * dt_s,
+            i0 + (0.0 if p0 < 0.0 else p0) * dt_s,
+            i1 + (0.0 if p1 < 0.0 else p1) * dt_s,
+            i2 + (0.0 if p2 < 0.0 else p2) * dt_s,
         )
         self.e_out = (
-            o0 + max(-p0, 0.0) * dt_s,
-            o1 + max(-p1, 0.0) * dt_s,
-            o2 + max(-p2, 0.0) * dt_s,
+            o0 + (0.0 if -p0 < 0.0 else -p0) * dt_s,
+            o1 + (0.0 if -p1 < 0.0 else -p1) * dt_s,
+            o2 + (0.0 if -p2 < 0.0 else -p2) * dt_s,
         )
         self.elapsed_s += dt_s
 

@@ -250,3 +250,18 @@ def test_controller_rejects_an_unknown_attitude_law() -> None:
     object.__setattr__(cfg, "attitude", "bilaterl")
     with pytest.raises(ValueError, match="attitude"):
         BilateralController(cfg, "master")
+
+
+def test_each_channel_receives_its_own_fields_whatever_set_the_peer_sends() -> None:
+    ctl = BilateralController(ControlConfig(attitude="bilateral", law="wave"), "slave")
+    pos, att = ctl.laws["pos"], ctl.laws["att"]
+    peer = state()
+    full = {"pos.e_in": (1.0, 2.0, 3.0), "att.e_in": (4.0, 5.0, 6.0), "d_rx": 0.5, "x.e_in": 1.0}
+    ctl.receive(peer, full, 1.0)
+    assert pos.peer_e_in == (1.0, 2.0, 3.0) and att.peer_e_in == (4.0, 5.0, 6.0)
+    # another field set from the same peer (the routes are kept per set), then the first again
+    ctl.receive(peer, {"att.e_in": (7.0, 8.0, 9.0), "pos.e_out": (0.5, 0.5, 0.5)}, 2.0)
+    assert pos.peer_e_in == (1.0, 2.0, 3.0) and pos.peer_e_out == (0.5, 0.5, 0.5)
+    assert att.peer_e_in == (7.0, 8.0, 9.0)
+    ctl.receive(peer, {**full, "pos.e_in": (0.0, 0.0, 1.0), "att.e_in": 3.0}, 3.0)
+    assert pos.peer_e_in == (0.0, 0.0, 1.0) and att.peer_e_in == (7.0, 8.0, 9.0)  # 3.0 ignored

@@ -71,6 +71,25 @@ def test_layout_packs_and_unpacks_its_numbers() -> None:
     assert layout.unpack(bytes(tampered)) is None
 
 
+def test_unpack_checks_every_constant_byte_and_no_number_byte() -> None:
+    layout = WireLayout.compile(SID, "master", "engaged", extra_shape(EXTRA.items()))
+    data = layout.pack([5, 9, 1.5, 2.5, *map(float, range(18)), 1.0, 2.0, 3.0, 0.5, 0.0, 0.25, 4.0])
+    number_bytes: set[int] = set()
+    offset = 0
+    for const in layout.consts[:-1]:
+        offset += len(const)
+        number_bytes.update(range(offset, offset + 8))
+        offset += 8
+    for i in range(len(data)):
+        tampered = bytearray(data)
+        tampered[i] ^= 0x40
+        numbers = layout.unpack(bytes(tampered))
+        if i in number_bytes:
+            assert numbers is not None and numbers != layout.unpack(data), i
+        else:
+            assert numbers is None, i
+
+
 def test_later_messages_take_the_fixed_layout() -> None:
     enc, dec = StateEncoder(), StateDecoder(SID, "master")
     first = dec.decode(enc.encode(message(0)), NOW)

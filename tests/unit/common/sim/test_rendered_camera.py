@@ -318,9 +318,9 @@ def run_observer(
             next_frame += FRAME_DT
         if force is not None:
             world.apply_body_wrench(np.array(force(t)), np.zeros(3))
-        V0 = world.body_velocity()
+        V0 = np.array(world.body_velocity())
         world.step(SUBSTEPS)
-        V = 0.5 * (V0 + world.body_velocity())
+        V = 0.5 * (V0 + np.array(world.body_velocity()))
         if velocity_bias is not None:
             V = V + velocity_bias(t, count)
         observer.predict(V, CONTROL_DT)
