@@ -37,7 +37,14 @@ from zenoh_teleop.common.bilateral.coupling import (
 )
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import ControlConfig
-from zenoh_teleop.common.math.geometry import Array, Floats, as_vec3, sk_vee, so3_exp
+from zenoh_teleop.common.math.geometry import (
+    Array,
+    Floats,
+    as_vec3,
+    rows_apply,
+    sk_vee_of_relative,
+    so3_exp_rows,
+)
 
 CHANNELS = ("pos", "att")  # message field prefixes: "pos.e_in", "att.u", ...
 _MAX_ROUTES = 16  # field sets remembered by BilateralController.receive
@@ -70,15 +77,21 @@ class AttitudeCoordinationLaw:
         self.K_r = np.asarray(K_r, dtype=float)
         self.K_omega = np.asarray(K_omega, dtype=float)
         self.damping = np.asarray(damping, dtype=float)
+        self._k_r = as_vec3(self.K_r)
+        self._k_local = as_vec3(self.K_omega + self.damping)  # K_ω + d per axis
 
     def torque(self, own: RobotState, peer: RobotState | None) -> Vec3:
-        local = -(self.K_omega + self.damping) * np.asarray(own.omega, dtype=float)
+        (k0, k1, k2), (o0, o1, o2) = self._k_local, own.omega
+        local = (-k0 * o0, -k1 * o1, -k2 * o2)
         if peer is None:
-            return as_vec3(local)
-        R_own = so3_exp(own.zeta_co)
-        R_peer = so3_exp(peer.zeta_co)
-        coupling = R_peer @ sk_vee(R_peer.T @ R_own) - R_own @ sk_vee(R_own.T @ R_peer)
-        return as_vec3(self.K_r * coupling + local)
+            return local
+        R_own = so3_exp_rows(own.zeta_co)
+        R_peer = so3_exp_rows(peer.zeta_co)
+        # r(R_ownᵀ R_peer) = -r(R_peerᵀ R_own): the transpose flips the skew part's sign
+        r = sk_vee_of_relative(R_peer, R_own)
+        (a0, a1, a2), (b0, b1, b2) = rows_apply(R_peer, r), rows_apply(R_own, r)
+        (g0, g1, g2), (l0, l1, l2) = self._k_r, local
+        return (g0 * (a0 + b0) + l0, g1 * (a1 + b1) + l1, g2 * (a2 + b2) + l2)
 
 
 def channel_gains(

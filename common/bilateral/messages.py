@@ -214,9 +214,8 @@ class StateEncoder:
 
     def encode(self, msg: StateMessage) -> bytes:
         """``msg`` as bytes; raises :class:`MessageEncodeError` naming a malformed field."""
-        extra = msg.extra
-        layout = self._layouts.get((msg.sid, msg.role, msg.mode, tuple(extra)))
-        seq, inc = msg.seq, msg.inc
+        sid, role, seq, t, ts, p, zeta, vel, omega, f, tau, mode, extra, inc = msg
+        layout = self._layouts.get((sid, role, mode, tuple(extra)))
         if (
             layout is None
             or type(seq) is not int
@@ -224,14 +223,13 @@ class StateEncoder:
             or not (0 <= seq <= MAX_SEQ and 1 <= inc <= MAX_SEQ)
         ):
             return self._encode_checked(msg)
-        p, zeta, vel, omega, f, tau = msg.p, msg.zeta, msg.vel, msg.omega, msg.f, msg.tau
         try:
             three = len(p) == len(zeta) == len(vel) == len(omega) == len(f) == len(tau) == 3
         except TypeError:  # not a sequence
             three = False
         if not three:
             return self._encode_checked(msg)  # names the vector
-        numbers: list[float | int] = [seq, inc, msg.t, msg.ts, *p, *zeta, *vel, *omega, *f, *tau]
+        numbers: list[float | int] = [seq, inc, t, ts, *p, *zeta, *vel, *omega, *f, *tau]
         for (_, n), value in zip(layout.extra, extra.values(), strict=True):
             if n < 0:
                 numbers.append(value)  # type: ignore[arg-type]
@@ -657,18 +655,22 @@ class StateDecoder:
         must decide (a number out of its range: it names the reason)."""
         # the layout reads seq and inc as ints (uint 64), t and ts as floats: no conversion
         seq, inc, t, ts = cast(tuple[int, int, float, float], numbers[:N_HEAD])
+        (p0, p1, p2, z0, z1, z2, v0, v1, v2, w0, w1, w2, f0, f1, f2, u0, u1, u2) = cast(
+            tuple[float, ...], numbers[N_HEAD : N_HEAD + N_VECTORS]
+        )
         b = self._bounds
+        hypot = math.hypot
         if not (
             seq <= MAX_SEQ
             and 1 <= inc <= MAX_SEQ
             and 0.0 <= t < math.inf
             and 0.0 <= ts < math.inf
-            and math.hypot(*numbers[4:7]) <= b.position_m  # False for NaN and inf too
-            and math.hypot(*numbers[7:10]) <= b.rotation_rad
-            and math.hypot(*numbers[10:13]) <= b.speed_mps
-            and math.hypot(*numbers[13:16]) <= b.angular_speed_radps
-            and math.hypot(*numbers[16:19]) <= b.force_n
-            and math.hypot(*numbers[19:22]) <= b.torque_nm
+            and hypot(p0, p1, p2) <= b.position_m  # False for NaN and inf too
+            and hypot(z0, z1, z2) <= b.rotation_rad
+            and hypot(v0, v1, v2) <= b.speed_mps
+            and hypot(w0, w1, w2) <= b.angular_speed_radps
+            and hypot(f0, f1, f2) <= b.force_n
+            and hypot(u0, u1, u2) <= b.torque_nm
         ):
             return None
         extra: Extra = _EMPTY_EXTRA
@@ -680,9 +682,8 @@ class StateDecoder:
         self._admit(seq, inc, t, now_wall_s)
         return StateMessage(
             layout.sid, layout.role, seq, t, ts,
-            numbers[4:7], numbers[7:10], numbers[10:13],
-            numbers[13:16], numbers[16:19], numbers[19:22],
-            layout.mode, extra, int(inc),
+            (p0, p1, p2), (z0, z1, z2), (v0, v1, v2), (w0, w1, w2), (f0, f1, f2), (u0, u1, u2),
+            layout.mode, extra, inc,
         )  # fmt: skip
 
     @staticmethod

@@ -19,10 +19,12 @@ from __future__ import annotations
 
 import re
 import struct
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from itertools import chain
+from operator import itemgetter
+from typing import Any
 
 import msgpack
 
@@ -161,20 +163,25 @@ class WireLayout:
         m = int.from_bytes(mask, "big")
         return m, int.from_bytes(template, "big") & m
 
-    def extra_values(self, numbers: Sequence[float]) -> dict[str, float | tuple[float, ...]]:
-        """The extra fields of a message's numbers (as :meth:`unpack` returns them)."""
-        return {
-            key: numbers[start] if stop is None else tuple(numbers[start:stop])
-            for key, start, stop in self._extra_spans
-        }
+    def extra_values(
+        self, numbers: tuple[float | int, ...]
+    ) -> dict[str, float | tuple[float, ...]]:
+        """The extra fields of a message's numbers (as :meth:`unpack` returns them): a float
+        for a number, a tuple of floats for a list."""
+        keys, read = self._extra_reader
+        return dict(zip(keys, read(numbers), strict=True))
 
     @cached_property
-    def _extra_spans(self) -> tuple[tuple[str, int, int | None], ...]:
-        """Each extra field's place among the numbers: (name, index, None) for a number,
-        (name, start, stop) for a list."""
-        spans: list[tuple[str, int, int | None]] = []
+    def _extra_reader(self) -> tuple[tuple[str, ...], Callable[[tuple[float | int, ...]], Any]]:
+        """The extra fields' names, and a function of the numbers giving their values (one
+        ``itemgetter`` of an index per number and a slice per list)."""
+        places: list[int | slice] = []
         i = N_HEAD + N_VECTORS
-        for key, n in self.extra:
-            spans.append((key, i, None) if n < 0 else (key, i, i + n))
+        for _, n in self.extra:
+            places.append(i if n < 0 else slice(i, i + n))
             i += 1 if n < 0 else n
-        return tuple(spans)
+        keys = tuple(key for key, _ in self.extra)
+        get = itemgetter(*places)
+        if len(places) == 1:  # an itemgetter of one item returns it bare
+            return keys, lambda numbers: (get(numbers),)
+        return keys, get

@@ -28,6 +28,9 @@ Array = NDArray[np.float64]
 # a few floats (a 3- or 6-vector): a tuple on the control tick's path, or an array
 Floats = Sequence[float] | Array
 Vec3 = tuple[float, float, float]
+# A rigid motion on floats, for the control tick: rotation rows and translation (m)
+RotationRows = Sequence[Sequence[float]]
+RigidMotion = tuple[RotationRows, Vec3]
 
 
 def as_vec3(x: Floats) -> Vec3:
@@ -113,9 +116,35 @@ def _rotation_rows(x: float, y: float, z: float, a: float, b: float) -> list[lis
 
 def so3_exp(w: Floats) -> Array:
     """Rotation matrix of the rotation vector ``w`` (Rodrigues' formula)."""
+    return np.array(so3_exp_rows(w))
+
+
+def so3_exp_rows(w: Floats) -> list[list[float]]:
+    """:func:`so3_exp` as rows of floats (the tick's path)."""
     x, y, z = float(w[0]), float(w[1]), float(w[2])
     a, b, _ = _exp_coefficients(x * x + y * y + z * z)
-    return np.array(_rotation_rows(x, y, z, a, b))
+    return _rotation_rows(x, y, z, a, b)
+
+
+def rows_apply(rows: RotationRows, v: Floats) -> Vec3:
+    """``R v`` for a 3x3 matrix given by its rows, on floats."""
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = rows
+    x, y, z = v
+    return (a0 * x + a1 * y + a2 * z, b0 * x + b1 * y + b2 * z, c0 * x + c1 * y + c2 * z)
+
+
+def sk_vee_of_relative(rows_a: RotationRows, rows_b: RotationRows) -> Vec3:
+    """``sk(Aᵀ B)^∨`` (:func:`sk_vee` of the rotation from frame A to B) on floats."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = rows_a
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = rows_b
+    # (Aᵀ B)_ij = Σ_k A_ki B_kj
+    m01 = a00 * b01 + a10 * b11 + a20 * b21
+    m02 = a00 * b02 + a10 * b12 + a20 * b22
+    m10 = a01 * b00 + a11 * b10 + a21 * b20
+    m12 = a01 * b02 + a11 * b12 + a21 * b22
+    m20 = a02 * b00 + a12 * b10 + a22 * b20
+    m21 = a02 * b01 + a12 * b11 + a22 * b21
+    return (0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01))
 
 
 def so3_log(R: Array) -> Array:
@@ -173,11 +202,6 @@ def _left_jacobian_inv(w: Array) -> Array:
 def se3_exp(xi: Floats) -> Array:
     """Pose ``exp(hat6(ξ))`` of a twist ``ξ = [v; ω]`` integrated for unit time (4x4)."""
     return rt_matrix(se3_exp_rt(xi))
-
-
-# A rigid motion on floats, for the control tick: rotation rows and translation (m)
-RotationRows = Sequence[Sequence[float]]
-RigidMotion = tuple[RotationRows, tuple[float, float, float]]
 
 
 def se3_exp_rt(xi: Floats) -> RigidMotion:

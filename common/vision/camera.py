@@ -64,9 +64,9 @@ class PinholeCamera:
     ) -> tuple[NDArray[np.intp], Array]:
         """Indices of the points in front of the camera and inside the image (as
         :meth:`in_view`), and their pixel coordinates (as :meth:`project`)."""
-        pc = self.points_in_camera(g_co, points_o)
-        ids = np.flatnonzero(self._in_image(pc, min_depth_m))
-        return ids, self._pixels(pc[ids])
+        ok, u, v = self._image_coordinates(self.points_in_camera(g_co, points_o), min_depth_m)
+        ids = np.flatnonzero(ok)
+        return ids, np.column_stack((u[ids], v[ids]))
 
     def features(self, g_co: Array, points_o: Array) -> Array:
         """Feature vector (2n,) of paper A, in pixels."""
@@ -74,15 +74,20 @@ class PinholeCamera:
 
     def in_view(self, g_co: Array, points_o: Array, min_depth_m: float = 0.05) -> NDArray[np.bool_]:
         """Boolean mask (n,) of points in front of the camera and inside the image."""
-        return self._in_image(self.points_in_camera(g_co, points_o), min_depth_m)
+        return self._image_coordinates(self.points_in_camera(g_co, points_o), min_depth_m)[0]
 
-    def _in_image(self, pc: Array, min_depth_m: float) -> NDArray[np.bool_]:
+    def _image_coordinates(
+        self, pc: Array, min_depth_m: float
+    ) -> tuple[NDArray[np.bool_], Array, Array]:
+        """Mask (n,) of camera-frame points (n, 3) in front of the camera and inside the
+        image, and every point's pixel coordinates u, v (those behind it projected at z = 1)."""
         z = pc[:, 2]
         ok = z > min_depth_m
         safe_z = np.where(ok, z, 1.0)
         u = self.fx * pc[:, 0] / safe_z + self.cx
         v = self.fy * pc[:, 1] / safe_z + self.cy
-        return ok & (u >= 0) & (u <= self.width - 1) & (v >= 0) & (v <= self.height - 1)
+        ok &= (u >= 0) & (u <= self.width - 1) & (v >= 0) & (v <= self.height - 1)
+        return ok, u, v
 
     def image_jacobian(self, g_co: Array, points_o: Array) -> Array:
         """Jacobian (2n, 6) of the features w.r.t. the observer's pose error ``e_e = [p; r]``.
@@ -91,6 +96,11 @@ class PinholeCamera:
         frame by ``R̄ (p - p̂_o r)``; the chain rule through the pinhole projection gives
         ``J_i = ∂f_i/∂p_c · R̄ [I, -hat(p_oi)]`` (paper A, eq. 4).
         """
+        return self.features_and_jacobian(g_co, points_o)[1]
+
+    def features_and_jacobian(self, g_co: Array, points_o: Array) -> tuple[Array, Array]:
+        """:meth:`features` (2n,) and :meth:`image_jacobian` (2n, 6), the points transformed
+        once."""
         R = g_co[:3, :3]
         pc = self.points_in_camera(g_co, points_o)
         n = points_o.shape[0]
@@ -110,7 +120,7 @@ class PinholeCamera:
         J[:, :, 3] = py * az - pz * ay  # row a: a @ -hat(p) == cross(p, a)
         J[:, :, 4] = pz * ax - px * az
         J[:, :, 5] = px * ay - py * ax
-        return J.reshape(2 * n, 6)
+        return self._pixels(pc).reshape(-1), J.reshape(2 * n, 6)
 
     def with_calibration_error(
         self, focal_rel: float, principal_px: tuple[float, float] = (0.0, 0.0)

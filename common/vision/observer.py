@@ -97,8 +97,7 @@ class VisualMotionObserver:
             self.error = [0.0] * 6
             return False
         pts = self.points_o[frame.ids]
-        predicted = self.camera.features(self.g_co, pts)
-        J = self.camera.image_jacobian(self.g_co, pts)
+        predicted, J = self.camera.features_and_jacobian(self.g_co, pts)
         residual = frame.pixels.reshape(-1) - predicted
         # least squares through the normal equations: J has full column rank for >= 4
         # non-degenerate points, and a 6x6 solve is far cheaper than an SVD at 30 Hz

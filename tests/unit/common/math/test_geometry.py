@@ -25,10 +25,13 @@ from zenoh_teleop.common.math.geometry import (
     make_pose,
     rotx,
     rotz,
+    rows_apply,
     se3_exp,
     se3_log,
     sk_vee,
+    sk_vee_of_relative,
     so3_exp,
+    so3_exp_rows,
     so3_log,
     vee,
     vee6,
@@ -283,3 +286,12 @@ def test_branch_boundaries_agree_with_scipy(theta: float) -> None:
     assert_close(so3_exp(w), Rotation.from_rotvec(w).as_matrix())
     xi = np.concatenate([np.array([0.3, -1.2, 2.0]), w])
     assert_close(se3_exp(se3_log(se3_exp(xi))), se3_exp(xi))
+
+
+@given(rotvecs(), rotvecs(), vec3())
+def test_float_rotation_helpers_match_the_matrix_forms(a: Array, b: Array, v: Array) -> None:
+    R_a, R_b = so3_exp_rows(a), so3_exp_rows(b)
+    np.testing.assert_array_equal(np.array(R_a), so3_exp(a))
+    np.testing.assert_allclose(rows_apply(R_a, v.tolist()), so3_exp(a) @ v, atol=1e-15)
+    expected = sk_vee(so3_exp(a).T @ so3_exp(b))
+    np.testing.assert_allclose(sk_vee_of_relative(R_a, R_b), expected, atol=1e-15)
