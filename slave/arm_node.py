@@ -31,7 +31,7 @@ plane errors, human distance, timings).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -54,7 +54,7 @@ from zenoh_teleop.common.bilateral.control import RobotState
 from zenoh_teleop.common.bilateral.endpoint import CouplingEndpoint
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.config import ConfigError, Scenario
-from zenoh_teleop.common.math.geometry import Array, Floats, rotx
+from zenoh_teleop.common.math.geometry import Array, Floats, as_vec3, rotx
 from zenoh_teleop.common.math.quaternion import Rows3x3, quat_from_matrix
 from zenoh_teleop.common.math.sampling import DueGate
 from zenoh_teleop.common.node.base import (
@@ -96,12 +96,6 @@ def _transpose_apply(R: Rows3, x: float, y: float, z: float) -> tuple[float, flo
     """``Rᵀ v`` on floats."""
     (a, b, c), (d, e, f), (g, h, i) = R
     return a * x + d * y + g * z, b * x + e * y + h * z, c * x + f * y + i * z
-
-
-def _floats3(v: Array | Sequence[float]) -> tuple[float, float, float]:
-    """A 3-vector of the bilateral layer (numpy array or tuple of floats) as floats."""
-    x, y, z = v.tolist() if isinstance(v, np.ndarray) else v
-    return float(x), float(y), float(z)
 
 
 def arm_world_spec(scenario: Scenario) -> ArmWorldSpec:
@@ -313,7 +307,7 @@ class ArmSlaveNode(EndpointNode):
         R_wo = _rows3(self.controller.estimate.plan.R)  # the plan's, before this step
         s = self._scale
         # f_w = s R_wo R_mapᵀ f_q
-        fx, fy, fz = _apply(R_wo, *_transpose_apply(_R_MAP, *_floats3(control.force)))
+        fx, fy, fz = _apply(R_wo, *_transpose_apply(_R_MAP, *as_vec3(control.force)))
         extra = (s * fx, s * fy, s * fz, 0.0, 0.0, 0.0)
         cmd = self.controller.step(t, self.world, self.reference, extra, self.human.capsules())
         self.world.set_joint_torques(cmd.tau)

@@ -119,7 +119,7 @@ from zenoh_teleop.common.arm.trajectory import (
 )
 from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import in_range, is_finite_real, range_text
-from zenoh_teleop.common.math.geometry import Array, cross
+from zenoh_teleop.common.math.geometry import Array, as_vec3, cross
 from zenoh_teleop.common.math.quaternion import (
     Quat,
     Rows3x3,
@@ -435,7 +435,7 @@ def frame_to_world(state_o: FrameState, frame: PlanFrame) -> FrameState:
 
 def plan_sample_to_world(plan: ObjectFramePlan, t_s: float, frame: PlanFrame) -> FrameState:
     """``plan.sample(t_s, g_wo)`` with ``g_wo`` = ``frame`` (no matrix logarithm)."""
-    p, v, a = (_vec3(x) for x in plan.path.sample(t_s))
+    p, v, a = (as_vec3(x) for x in plan.path.sample(t_s))
     R = frame.R
     px, py, pz = _rotate(R, p)
     ox, oy, oz = frame.o
@@ -449,11 +449,6 @@ def plan_sample_to_world(plan: ObjectFramePlan, t_s: float, frame: PlanFrame) ->
             _ZERO3,
         )
     )
-
-
-def _vec3(v: Array) -> Vec3:
-    x, y, z = np.asarray(v).tolist()
-    return x, y, z
 
 
 def object_to_world(state_o: FrameState, g_wo: Array, q_wo: Array | None = None) -> FrameState:
