@@ -58,9 +58,12 @@ def passive_clip(force: float, v0: float, budget_j: float, gain: float, dt_s: fl
     """The force closest to ``force`` whose work over the period ``F·(v0 + F·gain)·dt`` stays
     within ``max(budget_j, 0)`` (one axis; ``gain`` = dt/m in m/s per N)."""
     # F·(v0 + F·gain)·dt ≤ B holds for F in [lo, hi] ∋ 0
-    room = math.sqrt(v0 * v0 + 4.0 * gain * max(budget_j, 0.0) / dt_s)
+    # max(), min() written out below (same results, NaN alike): a builtin call costs more
+    budget = 0.0 if budget_j < 0.0 else budget_j
+    room = math.sqrt(v0 * v0 + 4.0 * gain * budget / dt_s)
     lo, hi = (-v0 - room) / (2.0 * gain), (-v0 + room) / (2.0 * gain)
-    return min(max(force, lo), hi)
+    above_lo = lo if lo > force else force
+    return hi if hi < above_lo else above_lo
 
 
 class PassivityControlledLaw(CouplingLaw):
@@ -93,7 +96,7 @@ class PassivityControlledLaw(CouplingLaw):
             e.e_in, e.e_out, self.peer_e_in, repeat(self.share), repeat(dt_s),
         )  # fmt: skip
         applied, self.budget_j, self.reduction = zip(*axes, strict=True)
-        if any(r != 0.0 for r in self.reduction):
+        if self.reduction != ZERO3:  # the PC acted on some axis
             self.pc_active_steps += 1
         self._qdot_prev = (float(own.qdot[0]), float(own.qdot[1]), float(own.qdot[2]))
         self._force_prev = applied

@@ -109,9 +109,15 @@ def _slave_axis(
         q_w + qdot_w * dt_s,
         offset + rate * dt_s,
         impulse + f_s * dt_s,
-        min(max(reserve, 0.0), RESERVE_CAP_J),
+        _clip_reserve(reserve),
         drift,
     )
+
+
+def _clip_reserve(reserve_j: float) -> float:
+    """``min(max(reserve_j, 0), RESERVE_CAP_J)`` without the builtin calls (NaN alike)."""
+    positive = 0.0 if reserve_j < 0.0 else reserve_j
+    return RESERVE_CAP_J if positive > RESERVE_CAP_J else positive
 
 
 class WaveMaster(CouplingLaw):
