@@ -23,6 +23,7 @@ import os
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from operator import itemgetter
 from pathlib import Path
 from types import MappingProxyType, TracebackType
 from typing import Any
@@ -285,10 +286,19 @@ def last_row_time_s(path: Path) -> float:
 
 
 def _columns(rows: list[dict[str, Any]]) -> dict[str, np.ndarray]:
-    keys: dict[str, None] = {}
+    """Columns of the rows, keys in order of first appearance (see :class:`TelemetryLog`)."""
+    if not rows:
+        return {}
+    keys = list(rows[0])
+    if set(map(len, rows)) == {len(keys)}:  # the nodes' logs: every row has the same fields
+        try:
+            return {key: _column(list(map(itemgetter(key), rows))) for key in keys}
+        except KeyError:  # same number of fields, not the same ones
+            pass
+    union: dict[str, None] = {}
     for row in rows:
-        keys.update(dict.fromkeys(row))
-    return {key: _column([row.get(key, _MISSING) for row in rows]) for key in keys}
+        union.update(dict.fromkeys(row))
+    return {key: _column([row.get(key, _MISSING) for row in rows]) for key in union}
 
 
 def _object_column(values: list[Any]) -> np.ndarray:
@@ -298,8 +308,46 @@ def _object_column(values: list[Any]) -> np.ndarray:
     return out
 
 
+_NUMBERS = frozenset({bool, int, float})
+
+
 def _column(values: list[Any]) -> np.ndarray:
-    """One column from per-row values (``_MISSING`` where a row lacks the field)."""
+    """One column from per-row values (``_MISSING`` where a row lacks the field).
+
+    Values all of one exact kind the nodes write (floats, ints, bools, strings, or lists of
+    one length) take a fast path; anything else (missing fields, None, mixed kinds) the rules
+    of :func:`_column_general`, which the fast path matches.
+    """
+    types = set(map(type, values))
+    if types == {list}:
+        widths = set(map(len, values))
+        if len(widths) != 1:
+            return _object_column(values)
+        try:
+            return np.asarray(values, dtype=float).reshape(len(values), widths.pop())
+        except (TypeError, ValueError):  # lists of strings or nested lists
+            return _object_column(values)
+    if types == {str}:
+        out = np.empty(len(values), dtype=object)
+        out[:] = values
+        return out
+    if not types or not types <= _NUMBERS:
+        return _column_general(values)
+    if types == {bool}:
+        return np.asarray(values, dtype=bool)
+    if types == {int}:
+        try:
+            return np.asarray(values, dtype=np.int64)
+        except OverflowError:
+            return np.asarray(values, dtype=float)
+    return np.asarray(values, dtype=float)  # mixed numbers (bool counts as a number)
+
+
+def _column_general(values: list[Any]) -> np.ndarray:
+    """:func:`_column` for any values: all missing -> NaN; lists of one length -> (N, k) float
+    (NaN rows where missing), ragged or non-numeric lists -> object; bools or ints in every row
+    -> bool or int64 (float if too large); numbers -> float (NaN where missing); else object
+    (None where missing)."""
     present = [v for v in values if v is not _MISSING and v is not None]
     complete = len(present) == len(values)
     if not present:

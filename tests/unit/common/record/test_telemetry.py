@@ -16,13 +16,19 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from zenoh_teleop.common.record.telemetry import (
+    _MISSING,
     TelemetryClosedError,
     TelemetryConfigError,
     TelemetryError,
     TelemetryFormatError,
     TelemetryWriter,
+    _column,
+    _column_general,
+    _columns,
     export_mcap,
     read_telemetry,
 )
@@ -92,6 +98,76 @@ def test_fields_missing_from_some_rows_are_nan_or_none(tmp_path: Path) -> None:
     assert np.isnan(c["p_co"][0]).all() and c["p_co"][1].tolist() == [1.0, 2.0, 3.0]
     assert c["n_features"].dtype == np.float64 and np.isnan(c["n_features"][1])
     assert c["mode"].tolist() == ["hold", None]
+
+
+def same_column(a: np.ndarray, b: np.ndarray) -> bool:
+    """Same dtype, shape and values (NaN equal to NaN; object cells the very same objects)."""
+    if a.dtype != b.dtype or a.shape != b.shape:
+        return False
+    if a.dtype == object:
+        return all(x is y for x, y in zip(a, b, strict=True))
+    return bool(np.array_equal(a, b, equal_nan=a.dtype.kind == "f"))
+
+
+FLOATS = st.floats(allow_nan=True)
+INTS = st.integers(min_value=-(2**70), max_value=2**70)  # int64 overflows to float
+ANY_VALUE = st.one_of(
+    FLOATS,
+    INTS,
+    st.booleans(),
+    st.text(max_size=3),
+    st.none(),
+    st.just(_MISSING),
+    st.lists(FLOATS, max_size=3),
+    st.lists(st.text(max_size=2), min_size=1, max_size=2),
+)
+
+
+@st.composite
+def column_values(draw: st.DrawFn) -> list[object]:
+    """One column's values: all of one kind (the fast path) or of any kinds mixed."""
+    width = draw(st.integers(0, 3))
+    kind = draw(
+        st.sampled_from(
+            [
+                FLOATS,
+                INTS,
+                st.booleans(),
+                st.text(max_size=3),
+                st.lists(FLOATS, min_size=width, max_size=width),
+                st.lists(FLOATS, max_size=3),  # ragged
+                st.lists(st.text(alphabet="1.5x", max_size=2), min_size=width, max_size=width),
+                st.lists(st.lists(FLOATS, min_size=2, max_size=2), min_size=2, max_size=2),
+                st.one_of(FLOATS, INTS, st.booleans()),
+                ANY_VALUE,  # missing fields and None included: the general path
+            ]
+        )
+    )
+    return draw(st.lists(kind, min_size=1, max_size=6))
+
+
+@settings(max_examples=500, deadline=None)
+@given(values=column_values())
+def test_fast_and_general_column_paths_agree(values: list[object]) -> None:
+    assert same_column(_column(values), _column_general(values)), values
+
+
+def test_rows_with_the_same_fields_give_the_columns_of_the_general_path() -> None:
+    rows = [
+        {**make_row(i), "p_co": [0.1 * i, -0.2, 0.5], "n_features": 4 + i % 2} for i in range(7)
+    ]
+    rows = [{k: v for k, v in row.items() if not isinstance(v, tuple | np.ndarray)} for row in rows]
+    general = {key: _column_general([row.get(key, _MISSING) for row in rows]) for key in rows[0]}
+    fast = _columns(rows)
+    assert list(fast) == list(general)
+    assert all(same_column(fast[key], general[key]) for key in general)
+    # as many fields in every row but not the same ones: the general path, keys in order
+    swapped = [*rows[:3], {("other" if k == "mode" else k): v for k, v in rows[3].items()}]
+    columns = _columns(swapped)
+    assert list(columns) == [*rows[0], "other"]
+    assert columns["mode"].tolist() == ["hold", "engaged", "hold", None]
+    assert columns["other"].tolist() == [None, None, None, "engaged"]
+    assert _columns([{}, {}]) == {} and _columns([]) == {}
 
 
 def record_ends(path: Path) -> list[tuple[int, dict[str, object]]]:
