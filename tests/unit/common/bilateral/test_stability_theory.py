@@ -16,6 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from zenoh_teleop.common.bilateral import stability_theory
 from zenoh_teleop.common.bilateral.stability_theory import (
     AxisModel,
     critical_damping,
@@ -113,8 +114,72 @@ def test_no_root_right_of_the_rightmost_by_the_argument_principle(
     assert abs(winding - inside) < 0.5
 
 
+@pytest.mark.parametrize("T", [0.0, 0.1, 0.4, 0.9, 1.42, 2.0])
+@pytest.mark.parametrize(
+    ("K", "K_v", "d", "K_e", "B_e"),
+    [(30.0, 10.0, 0.0, 10.0, 0.0), (30.0, 0.0, 7.875, 10.0, 1.0), (5.0, 0.0, 1.3125, 0.0, 0.0)],
+)
+def test_reduced_generator_finds_the_roots_of_the_full_one(
+    monkeypatch: pytest.MonkeyPatch,
+    T: float,
+    K: float,
+    K_v: float,
+    d: float,
+    K_e: float,
+    B_e: float,
+) -> None:
+    """Same roots (to 1e-12) and drift flag from the reduced matrix and from the full one, for
+    the rightmost roots a summary reports and the growth rate the critical damping scans."""
+    model = AxisModel(1.0, 1.0, K, K_v, d, d, K_e, B_e, T)
+    fast = [rightmost_roots(model, count) for count in (6, 2)]
+    if T > 0.0:  # the reduced matrix alone found them (the full one is its fallback)
+        assert [len(roots) for roots, _ in fast] == [6, 2]
+        monkeypatch.setattr(
+            stability_theory, "_spectral_roots", stability_theory._full_generator_roots
+        )
+    full = [rightmost_roots(model, count) for count in (6, 2)]
+    for (roots_fast, drift_fast), (roots_full, drift_full) in zip(fast, full, strict=True):
+        assert drift_fast == drift_full
+        assert len(roots_fast) == len(roots_full)
+        for a, b in zip(roots_fast, roots_full, strict=True):
+            assert abs(a - b) <= 1e-12 * max(1.0, abs(b))
+
+
 def test_bad_model_values_name_the_field() -> None:
     with pytest.raises(ValueError, match="m_m"):
         AxisModel(0.0, 1.0, 30.0, 10.0, 0.0, 0.0, 10.0, 0.0, 1.0)
     with pytest.raises(ValueError, match="T"):
         AxisModel(1.0, 1.0, 30.0, 10.0, 0.0, 0.0, 10.0, 0.0, -1.0)
+
+
+def test_blas_runs_on_one_thread_inside_nested_limits_and_as_before_after() -> None:
+    from threadpoolctl import threadpool_info
+
+    def blas_threads() -> list[int]:
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+    before = blas_threads()
+    with stability_theory._one_blas_thread():
+        with stability_theory._one_blas_thread():
+            inner = blas_threads()
+        middle = blas_threads()
+    assert set(inner) <= {1} and set(middle) <= {1}
+    assert blas_threads() == before
+
+
+@pytest.mark.parametrize(("T", "full"), [(0.02, True), (0.5, False)])
+def test_the_full_generator_is_searched_only_when_the_reduced_one_falls_short(
+    monkeypatch: pytest.MonkeyPatch, T: float, full: bool
+) -> None:
+    calls: list[float] = []
+    full_roots = stability_theory._full_generator_roots
+
+    def recorded(p0: np.ndarray, p1: np.ndarray, T: float, N: int) -> np.ndarray:
+        calls.append(T)
+        return full_roots(p0, p1, T, N)
+
+    monkeypatch.setattr(stability_theory, "_full_generator_roots", recorded)
+    model = AxisModel(1.0, 1.0, 5.0, 0.0, 0.0, 0.0, 10.0, 1.0, T)
+    roots, _ = rightmost_roots(model)
+    assert bool(calls) == full
+    assert all(abs(model.chi(r)) <= 1e-7 * max(1.0, abs(r)) ** 4 for r in roots)
