@@ -16,6 +16,8 @@ with their units in :data:`ROW_FIELDS`; a row may hold any other scalar, string 
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import heapq
 import json
 import math
@@ -256,6 +258,11 @@ def _iter_log(path: Path) -> tuple[_RecordStream, dict[str, Any], Iterator[dict[
 
 def read_telemetry(path: Path) -> TelemetryLog:
     """Reads a log written by :class:`TelemetryWriter`, closed cleanly or cut by a crash."""
+    with _collector_paused():  # the rows are freed when _read_log returns, before the resume
+        return _read_log(path)
+
+
+def _read_log(path: Path) -> TelemetryLog:
     stream, header, records = _iter_log(path)
     rows: list[dict[str, Any]] = []
     events: list[dict[str, Any]] = []
@@ -270,6 +277,20 @@ def read_telemetry(path: Path) -> TelemetryLog:
             break
     truncated = stream.truncated or not header
     return TelemetryLog(header, _columns(rows), events, truncated)
+
+
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off inside (unless it was off already): a log decodes
+    into thousands of acyclic dicts and lists, whose allocation only triggers collector passes
+    that find nothing."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 _MISSING = object()

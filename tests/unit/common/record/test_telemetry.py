@@ -3,6 +3,7 @@ export."""
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -168,6 +169,22 @@ def test_rows_with_the_same_fields_give_the_columns_of_the_general_path() -> Non
     assert columns["mode"].tolist() == ["hold", "engaged", "hold", None]
     assert columns["other"].tolist() == [None, None, None, "engaged"]
     assert _columns([{}, {}]) == {} and _columns([]) == {}
+
+
+def test_reading_leaves_the_garbage_collector_as_it_was(tmp_path: Path) -> None:
+    path, png = tmp_path / "log.msgpack", tmp_path / "x.png"
+    write_log(path, 3)
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 100)
+    assert gc.isenabled()
+    assert read_telemetry(path).n_rows == 3 and gc.isenabled()
+    with pytest.raises(TelemetryFormatError):
+        read_telemetry(png)
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        assert read_telemetry(path).n_rows == 3 and not gc.isenabled()
+    finally:
+        gc.enable()
 
 
 def record_ends(path: Path) -> list[tuple[int, dict[str, object]]]:
