@@ -39,7 +39,8 @@ _QUADROTOR_PARTS = {
         ("observer", "predict"),
     ],
     "physics": [
-        ("world", m) for m in ("step", "apply_body_wrench", "relative_pose", "body_velocity")
+        ("world", m)
+        for m in ("step", "apply_body_wrench", "relative_pose", "relative_motion", "body_velocity")
     ],
 }
 _ARM_READS = (

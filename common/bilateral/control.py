@@ -74,9 +74,11 @@ class AttitudeCoordinationLaw:
     """
 
     def __init__(self, K_r: Array, K_omega: Array, damping: Array) -> None:
-        self.K_r = np.asarray(K_r, dtype=float)
-        self.K_omega = np.asarray(K_omega, dtype=float)
-        self.damping = np.asarray(damping, dtype=float)
+        self.K_r = np.array(K_r, dtype=float)
+        self.K_omega = np.array(K_omega, dtype=float)
+        self.damping = np.array(damping, dtype=float)
+        for gains in (self.K_r, self.K_omega, self.damping):
+            gains.flags.writeable = False  # torque() uses the floats taken here
         self._k_r = as_vec3(self.K_r)
         self._k_local = as_vec3(self.K_omega + self.damping)  # K_ω + d per axis
 

@@ -179,8 +179,9 @@ _blas_state = threading.local()
 
 @contextlib.contextmanager
 def _one_blas_thread() -> Iterator[None]:
-    """BLAS on one thread inside; re-entrant: only the outermost entry (per thread) sets and
-    restores the limit, which costs more than a small eigenproblem."""
+    """BLAS on one thread inside; re-entrant: only the outermost entry (counted per thread)
+    sets and restores the limit, which costs more than a small eigenproblem. The limit holds
+    for the whole process while it is set."""
     # a small eigenproblem gains nothing from threads, and with the sweep's worker processes on
     # every core, threaded BLAS runs it ~30x slower
     depth = getattr(_blas_state, "depth", 0)
@@ -279,6 +280,10 @@ def rightmost_roots(model: AxisModel, count: int = 6) -> tuple[list[complex], bo
     give fewer than ``count`` roots (round trips of a few ms, whose further root chains lie
     beyond what the nodes resolve) from the full generator's, whose rounding errors near the
     derivative's eigenvalues lead Newton's method to some of those far roots.
+
+    The rightmost roots are reliable; of the far-left ones (decay rates of ~100 1/s and more)
+    a search may miss one that another start finds, so the last of ``count`` can differ from
+    the full generator's search (2 of 347 random models). The reports use the three rightmost.
     """
     p0, p1 = model.polynomials()
     chi = _Chi(p0, p1, model.T)

@@ -17,7 +17,6 @@ Pure: standard library and msgpack only.
 
 from __future__ import annotations
 
-import re
 import struct
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -67,9 +66,10 @@ def extra_shape(extra: Iterable[tuple[str, object]]) -> ExtraShape:
 class WireLayout:
     """The compiled layout of one message shape (see the module docstring).
 
-    ``consts`` are the constant byte runs (one more than the numbers), ``fmt`` the struct of
-    the whole message; numbers are ``seq, inc, t, ts``, the six vectors' 18 values, then the
-    extra fields' values in ``extra`` order.
+    ``consts`` are the constant byte runs (one more than the numbers), ``kinds`` each number's
+    struct code (``Q`` or ``d``), ``packer`` the struct of the whole message; numbers are
+    ``seq, inc, t, ts``, the six vectors' 18 values, then the extra fields' values in
+    ``extra`` order.
     """
 
     sid: str
@@ -77,6 +77,7 @@ class WireLayout:
     mode: str
     extra: ExtraShape
     consts: tuple[bytes, ...]
+    kinds: str
     packer: struct.Struct
 
     @staticmethod
@@ -114,7 +115,7 @@ class WireLayout:
         consts.append(bytes(run))
         fmt = ">" + "".join(f"{len(c)}s{k}" for c, k in zip(consts, kinds, strict=False))
         fmt += f"{len(consts[-1])}s"
-        return WireLayout(sid, role, mode, extra, tuple(consts), struct.Struct(fmt))
+        return WireLayout(sid, role, mode, extra, tuple(consts), "".join(kinds), struct.Struct(fmt))
 
     @property
     def size(self) -> int:
@@ -147,8 +148,8 @@ class WireLayout:
     @cached_property
     def _reader(self) -> struct.Struct:
         """The numbers alone: the constant runs read as pad bytes."""
-        kinds = re.findall(r"\d+s([dQ])", self.packer.format)  # each number's type
-        fmt = "".join(f"{len(c)}x{k}" for c, k in zip(self.consts, kinds, strict=False))
+        runs = zip(self.consts[:-1], self.kinds, strict=True)
+        fmt = "".join(f"{len(c)}x{k}" for c, k in runs)
         return struct.Struct(f">{fmt}{len(self.consts[-1])}x")
 
     @cached_property
@@ -181,6 +182,8 @@ class WireLayout:
             places.append(i if n < 0 else slice(i, i + n))
             i += 1 if n < 0 else n
         keys = tuple(key for key, _ in self.extra)
+        if not places:
+            return keys, lambda numbers: ()
         get = itemgetter(*places)
         if len(places) == 1:  # an itemgetter of one item returns it bare
             return keys, lambda numbers: (get(numbers),)

@@ -134,7 +134,8 @@ def rows_apply(rows: RotationRows, v: Floats) -> Vec3:
 
 
 def sk_vee_of_relative(rows_a: RotationRows, rows_b: RotationRows) -> Vec3:
-    """``sk(Aᵀ B)^∨`` (:func:`sk_vee` of the rotation from frame A to B) on floats."""
+    """``sk(Aᵀ B)^∨`` (:func:`sk_vee` of ``Aᵀ B``, B's rotation relative to A's) for
+    rotations given by their rows, on floats."""
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = rows_a
     (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = rows_b
     # (Aᵀ B)_ij = Σ_k A_ki B_kj

@@ -283,7 +283,8 @@ def _read_log(path: Path) -> TelemetryLog:
 def _collector_paused() -> Iterator[None]:
     """Python's cyclic garbage collector off inside (unless it was off already): a log decodes
     into thousands of acyclic dicts and lists, whose allocation only triggers collector passes
-    that find nothing."""
+    that find nothing. The collector is off for every thread of the process meanwhile (tens
+    of ms per log)."""
     enabled = gc.isenabled()
     gc.disable()
     try:

@@ -131,7 +131,8 @@ class VisualMotionObserver:
             self._decay_dt_s, self._decay = dt_s, decay
             self._removed = [1.0 - k for k in decay]
         error = self.error
-        # elementwise products through map(mul, ...): no Python frame per element
+        # elementwise products through map(mul, ...): C-level loops, cheaper than a
+        # comprehension's bytecode on six floats
         # ∫ K_e e dt over the step, K_e e now, and the error propagated: e <- exp(-K_e dt) e
         correction = se3_exp_rt(tuple(map(mul, self._removed, error)))
         self._correction_velocity = list(map(mul, self._gain, error))
