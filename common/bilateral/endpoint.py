@@ -221,7 +221,7 @@ class CouplingEndpoint:
 
     def message(self, t_s: float, own: RobotState, external: Wrench) -> bytes:
         """This side's encoded state for the period (``external``: what acts on the robot)."""
-        # positional: a NamedTuple built from keywords costs twice as much
+        # positional: a NamedTuple built from keywords costs several times as much
         msg = StateMessage(
             self.sid, self.role, self._seq, self._wall(), t_s,
             own.p_co, own.zeta_co, own.v, own.omega, external.force, external.torque,
