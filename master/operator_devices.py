@@ -47,10 +47,9 @@ from zenoh_teleop.common.bilateral.live_operator import limit_norm
 from zenoh_teleop.common.bilateral.models import Wrench
 from zenoh_teleop.common.bilateral.operator_wire import OperatorFeedback
 from zenoh_teleop.common.config import ConfigError, OperatorConfig
-from zenoh_teleop.common.math.geometry import Floats, RigidMotion
+from zenoh_teleop.common.math.geometry import Floats, RigidMotion, Vec3
 
 RECORDING_KIND: Final = "operator_recording"
-Vec3 = tuple[float, float, float]
 ZERO3: Final[Vec3] = (0.0, 0.0, 0.0)
 
 

@@ -24,9 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from zenoh_teleop.common.math.checks import is_finite_real
-from zenoh_teleop.common.math.geometry import Array, cross
+from zenoh_teleop.common.math.geometry import Array, Vec3, cross
 
-Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
 
 STANDARD_GRAVITY_W: Vec3 = (0.0, 0.0, -9.81)  # world z up (m/s²)

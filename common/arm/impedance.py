@@ -59,15 +59,13 @@ from zenoh_teleop.common.arm.trajectory import (
     unchecked_instance,
 )
 from zenoh_teleop.common.math.checks import is_finite_real
-from zenoh_teleop.common.math.geometry import Array, cross
+from zenoh_teleop.common.math.geometry import Array, Vec3, cross
 from zenoh_teleop.common.math.quaternion import (
     quat_from_rotvec_tuple,
     quat_multiply_tuple,
     quat_rotation_tuple,
     unit_tuple,
 )
-
-Vec3 = tuple[float, float, float]
 
 
 class ImpedanceError(ValueError):

@@ -34,7 +34,7 @@ from typing import NamedTuple, Protocol, TypeVar
 import numpy as np
 
 from zenoh_teleop.common.math.checks import is_finite_real
-from zenoh_teleop.common.math.geometry import Array, make_pose
+from zenoh_teleop.common.math.geometry import Array, Vec3, make_pose
 from zenoh_teleop.common.math.quaternion import quat_from_matrix, quat_multiply, quat_to_matrix
 
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -91,9 +91,6 @@ def _unit_quaternion(name: str, value: object) -> Array:
     if abs(math.sqrt(float(q @ q)) - 1.0) > 1e-6:
         raise TrajectoryError(f"{name}={value!r}: must be a unit quaternion (|q| within 1e-6 of 1)")
     return unit(q)
-
-
-Vec3 = tuple[float, float, float]
 
 
 class FrameFloats(NamedTuple):

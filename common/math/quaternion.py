@@ -22,9 +22,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from zenoh_teleop.common.math.geometry import Array, hat
+from zenoh_teleop.common.math.geometry import Array, Vec3, hat
 
-Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 Rows3x3 = tuple[float, float, float, float, float, float, float, float, float]
 

@@ -59,7 +59,7 @@ from numpy.typing import NDArray
 from zenoh_teleop.common.arm.ft_sensor import FtNoise, ToolLoad
 from zenoh_teleop.common.config.errors import ConfigError
 from zenoh_teleop.common.math.checks import in_range, is_finite_real
-from zenoh_teleop.common.math.geometry import Array, cross, inverse, make_pose, rotz, so3_exp
+from zenoh_teleop.common.math.geometry import Array, Vec3, cross, inverse, make_pose, rotz, so3_exp
 from zenoh_teleop.common.math.quaternion import (
     Rows3x3,
     quat_from_rotvec,
@@ -83,7 +83,6 @@ with silenced_c_output():  # PyBullet prints a build banner when imported
     import pybullet_data
 
 Vec2 = tuple[float, float]
-Vec3 = tuple[float, float, float]
 _flat = itertools.chain.from_iterable  # PyBullet's nested tuples, row-major, into np.fromiter
 
 
