@@ -167,3 +167,20 @@ def test_an_encoder_error_still_names_the_field() -> None:
     with pytest.raises(ValueError, match="extra"):
         enc.encode(message(1, extra={**EXTRA, "att.k": "x"}))
     assert struct.calcsize(">d") == 8
+
+
+def test_extra_values_of_layouts_with_none_one_and_several_extra_fields() -> None:
+    head = [5, 9, 1.5, 2.5, *map(float, range(18))]
+    for shape, tail, expected in (
+        ((), [], {}),
+        ((("d_rx", -1),), [0.5], {"d_rx": 0.5}),
+        ((("pos.e_in", 3),), [1.0, 2.0, 3.0], {"pos.e_in": (1.0, 2.0, 3.0)}),
+        (
+            (("pos.e_in", 3), ("d_rx", -1)),
+            [1.0, 2.0, 3.0, 0.5],
+            {"pos.e_in": (1.0, 2.0, 3.0), "d_rx": 0.5},
+        ),
+    ):
+        layout = WireLayout.compile(SID, "master", "engaged", shape)
+        numbers = layout.unpack(layout.pack([*head, *tail]))
+        assert numbers is not None and layout.extra_values(numbers) == expected
