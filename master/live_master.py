@@ -101,6 +101,7 @@ class LiveMasterNode(TeleopNode):
         row = super()._row(t, g_true, own)
         row["op_state"] = self.live.state
         row["op_gain"] = self.live.gain
+        row["op_gain_wall"] = self.live.evaluated_wall_s  # the deadman ramp's clock (s)
         sample = self.live.last_sample  # the held input, as the operator sent it
         row["op_input_t"] = sample.t if sample is not None else math.nan
         row["op_input_f"] = list(sample.f) if sample is not None else [math.nan] * 3

@@ -53,7 +53,7 @@ class LiveOperator:
         self.received_wall_s = -math.inf
         self.gain = 0.0
         self.state = "no_input"
-        self._last_eval_s: float | None = None
+        self.evaluated_wall_s = math.nan  # receiver wall time (s) of the last gain evaluation
         self.last_sample: OperatorInputMessage | None = None
         self.last = Wrench(np.zeros(3), np.zeros(3))
 
@@ -89,9 +89,10 @@ class LiveOperator:
         if target < self.gain or ramp <= 0.0:
             self.gain = target
         else:
-            dt = 0.0 if self._last_eval_s is None else min(max(now - self._last_eval_s, 0.0), 1.0)
+            since = now - self.evaluated_wall_s  # NaN before the first evaluation
+            dt = min(max(since, 0.0), 1.0) if math.isfinite(since) else 0.0
             self.gain = min(target, self.gain + dt / ramp)
-        self._last_eval_s = now
+        self.evaluated_wall_s = now
         if math.isinf(self.received_wall_s):
             self.state = "no_input"
         elif target >= 1.0:

@@ -222,14 +222,19 @@ def test_live_operator_push_feedback_deadman_and_flood(node_rig: RigFactory) -> 
     assert dead.any() and not f_ext[dead].any(), figures
     states = master.columns["op_state"][dead]
     assert set(states) == {"deadman"}, set(states)
-    # the second operator's force ramps in: at most max_force_n per deadman_ramp_s of wall time
+    # the second operator's force ramps in: the gain rises at most 1/deadman_ramp_s per second of
+    # the wall clock it is evaluated on (the row's own `wall` is read later in the tick), and
+    # the applied force is that gain times the clamped push
     again = (m_wall >= t_again) & (m_wall <= t_again + 3.0)  # before it is killed at the end
-    fz, wall = f_ext[again, 2], m_wall[again]
-    slope = np.abs(np.diff(fz)) / np.maximum(np.diff(wall), 1e-6)
+    fz = f_ext[again, 2]
+    gain = np.asarray(master.columns["op_gain"], dtype=float)[again]
+    gain_wall = np.asarray(master.columns["op_gain_wall"], dtype=float)[again]
     ramp_s = SCENARIO.operator.deadman_ramp_s
-    figures["reconnect_max_slope_n_per_s"] = round(float(slope.max()), 1)
-    assert fz[-1] == pytest.approx(MAX_FORCE_N), figures
-    assert float(slope.max()) <= 1.2 * MAX_FORCE_N / ramp_s, figures
+    rate = np.diff(gain) / np.diff(gain_wall)  # the wall clock of one process: increasing
+    figures["reconnect_max_gain_rate_per_s"] = round(float(rate.max()), 3)
+    assert fz[-1] == pytest.approx(MAX_FORCE_N) and gain[-1] == 1.0, figures
+    assert gain[0] < 0.5 and float(rate.max()) <= (1.0 + 1e-9) / ramp_s, figures
+    assert fz == pytest.approx(gain * MAX_FORCE_N, abs=1e-9), figures
     # 4. feedback: the tick's coupling force (to 1e-9 N), one message per master tick
     decoded = [decode_feedback(p, rig.sid) for p in feedback]
     assert all(fb is not None for fb in decoded)

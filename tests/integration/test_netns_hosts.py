@@ -270,9 +270,11 @@ HOSTS = {
     "netns": ("unused",),  # teleop run --netns builds its own hosts
 }
 NODES = {"netns": ("run",)}  # the processes whose end is the recipe's end
-# Five runs at once on two shared cores made the link late by more than 2 ms (s2m median
-# 883.2 ms at a load average of 6.7), and so did three at a load of 6-9: at most two at once.
-WAVES = (("direct", "router"), ("tls", "mtls"), ("netns",))
+# One recipe at a time. Five at once on two shared cores made the link late by more than 2 ms
+# (s2m median 883.2 ms at a load average of 6.7), three at a load of 6-9 likewise; two at once
+# (direct with router) came 60-75 ms late on a slower CI machine (router m2s 615 ms) and 4 ms
+# late here with two CPU-bound processes beside them, where one at a time stayed within 1.2 ms.
+WAVES = (("direct",), ("router",), ("tls",), ("mtls",), ("netns",))
 
 
 def root_links() -> list[str]:
@@ -389,7 +391,8 @@ def test_the_measured_link_delays_are_the_scenarios(
     link = recipes[name].summary["link"]
     medians = (link["m2s"]["delay_ms"]["median"], link["s2m"]["delay_ms"]["median"])
     print(f"{name}: delay medians m2s {medians[0]:.2f} ms, s2m {medians[1]:.2f} ms")
-    assert medians == (pytest.approx(m2s_ms, abs=3.0), pytest.approx(s2m_ms, abs=3.0))
+    relay = {d: link[d]["relay_timing_error_ms"] for d in ("m2s", "s2m")}  # the link's own share
+    assert medians == (pytest.approx(m2s_ms, abs=3.0), pytest.approx(s2m_ms, abs=3.0)), relay
 
 
 @pytest.mark.parametrize("name", ["tls", "mtls"])
@@ -408,8 +411,9 @@ def test_a_clock_offset_between_hosts_is_measured_and_the_delays_corrected(
     recipes: dict[str, Recipe],
 ) -> None:
     """The router recipe's slave clock runs 250 ms ahead: each node's estimate of its peer's
-    offset is within 1 ms of it, the raw delays are off by it, the corrected ones are not (the
-    delay test above checks them at 540/880 ms)."""
+    offset holds it within the estimate's uncertainty (<= 1 ms when the machine keeps up), the
+    raw delays are off by it, the corrected ones are not (the delay test above checks them at
+    540/880 ms)."""
     summary = recipes["router"].summary
     offsets = {r: summary["clock_offset"][r]["offset_ms"] for r in ("master", "slave")}
     uncertainty = {r: summary["clock_offset"][r]["uncertainty_ms"] for r in ("master", "slave")}
@@ -417,8 +421,12 @@ def test_a_clock_offset_between_hosts_is_measured_and_the_delays_corrected(
     raw = {d: link[d]["delay_ms_raw"]["median"] for d in ("m2s", "s2m")}
     print(f"clock offsets (ms): {offsets} ± {uncertainty}; raw delay medians (ms): {raw}")
     offset_ms = 1e3 * SLAVE_CLOCK_OFFSET_S
-    assert offsets["master"] == pytest.approx(offset_ms, abs=1.0)  # the slave's clock minus its
-    assert offsets["slave"] == pytest.approx(-offset_ms, abs=1.0)
+    # The true offset lies within the estimate's stated bound (half its best round trip, plus
+    # the clock reads), and that bound stays small: 0.3-0.5 ms on idle namespaces, 1.8 ms on a
+    # loaded CI machine (where its estimate was 248.8 ms).
+    for role, true_ms in (("master", offset_ms), ("slave", -offset_ms)):
+        assert abs(offsets[role] - true_ms) <= uncertainty[role] + 0.05, (role, offsets)
+        assert uncertainty[role] <= 5.0, (role, uncertainty)
     assert link["m2s"]["offset_corrected"] and link["s2m"]["offset_corrected"]
     assert raw["m2s"] == pytest.approx(540.0 + offset_ms, abs=3.0)
     assert raw["s2m"] == pytest.approx(880.0 - offset_ms, abs=3.0)
