@@ -390,8 +390,9 @@ def test_the_measured_link_delays_are_the_scenarios(
     stamp add to the link's hold), so the bound is 3 ms, as in test_teleop_run."""
     link = recipes[name].summary["link"]
     medians = (link["m2s"]["delay_ms"]["median"], link["s2m"]["delay_ms"]["median"])
-    print(f"{name}: delay medians m2s {medians[0]:.2f} ms, s2m {medians[1]:.2f} ms")
     relay = {d: link[d]["relay_timing_error_ms"] for d in ("m2s", "s2m")}  # the link's own share
+    own = " ".join(f"{d} {r['median']:.2f}" for d, r in relay.items() if r)
+    print(f"{name}: delay medians m2s {medians[0]:.2f} ms, s2m {medians[1]:.2f} ms; link {own}")
     assert medians == (pytest.approx(m2s_ms, abs=3.0), pytest.approx(s2m_ms, abs=3.0)), relay
 
 
