@@ -122,6 +122,21 @@ def test_coordination_law_for_yaw_only_is_2_kr_sin_of_the_difference(a: float, b
     np.testing.assert_allclose(tau, [0.0, 0.0, 2.0 * 25.0 * math.sin(a - b)], atol=1e-12)
 
 
+def test_coordination_law_copies_its_gains_and_keeps_them_read_only() -> None:
+    """torque() works on floats taken at construction: the gains can change neither through
+    the caller's arrays nor through the law's attributes."""
+    K_r, K_omega, d = np.array(K_A), np.array(K_B), np.array([0.5, 0.5, 0.5])
+    law = AttitudeCoordinationLaw(K_r=K_r, K_omega=K_omega, damping=d)
+    own, peer = state(zeta=(0.1, -0.2, 0.3), omega=(0.1, 0.2, -0.3)), state(zeta=(0.0, 0.2, 0.1))
+    before = law.torque(own, peer)
+    K_r *= 10.0  # the caller's arrays are not the law's
+    K_omega[:] = 0.0
+    for gains in (law.K_r, law.K_omega, law.damping):
+        with pytest.raises(ValueError, match="read-only"):
+            gains[0] = 1e3
+    assert law.torque(own, peer) == before
+
+
 def test_coordination_law_matches_2_sk_of_relative_rotation() -> None:
     # R_p sk(R_pᵀR_o)^∨ - R_o sk(R_oᵀR_p)^∨ = 2 sk(R_o R_pᵀ)^∨, using R sk(A)^∨ = sk(R A Rᵀ)^∨
     rng = np.random.default_rng(7)

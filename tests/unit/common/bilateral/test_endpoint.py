@@ -34,6 +34,21 @@ def test_messages_carry_the_incarnation_and_reach_the_peer() -> None:
     assert slave.peer is msg and slave.counters.received == 1 and master.counters.sent == 1
 
 
+def test_each_field_of_the_message_comes_from_its_source() -> None:
+    """``message`` builds the StateMessage positionally: every field, decoded by the peer, is
+    the one it was given (distinct values, so a swapped pair of fields fails)."""
+    master, slave, clock = pair()
+    clock[0] = 0.5
+    own = RobotState((0.1, 0.2, 3.0), (0.01, 0.02, 0.03), (0.4, 0.5, 0.6), (0.04, 0.05, 0.06))
+    external = Wrench((1.0, 2.0, 3.0), (0.7, 0.8, 0.9))
+    master.incarnation = 1234
+    msg = slave.deliver(master.message(0.25, own, external), 0.5)
+    assert msg is not None
+    assert (msg.sid, msg.role, msg.seq, msg.t, msg.ts) == (master.sid, "master", 0, 0.5, 0.25)
+    assert (msg.p, msg.zeta, msg.vel, msg.omega) == tuple(own)
+    assert (msg.f, msg.tau, msg.mode, msg.inc) == (*external, master.supervisor.mode, 1234)
+
+
 def test_forgetting_the_peer_makes_its_state_stale_at_once() -> None:
     master, slave, clock = pair()
     own = RobotState(np.array([0.0, 0.0, 3.0]), ZERO, ZERO, ZERO)
