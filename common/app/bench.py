@@ -238,10 +238,15 @@ def _bench_streams(
     wait_matched(pub_project, 10.0)
     wait_matched(pub_bare, 10.0)
 
+    # built positionally, as the endpoint builds it (keywords cost a NamedTuple ~2 µs more)
+    order = StateMessage._fields
+    head = tuple(fields[name] for name in order[: order.index("seq")])
+    tail = tuple(fields[name] for name in order[order.index("ts") + 1 :])
+
     def send_project(k: int) -> None:
         # the message's t carries the monotonic send time (the decoder only rejects the future)
         started = clock()
-        pub_project.put(encode(StateMessage(**fields, seq=k, t=started, ts=k * 0.002)))
+        pub_project.put(encode(StateMessage(*head, k, started, k * 0.002, *tail)))
         put = clock()
         for data in project_in.take(_ARRIVAL_TIMEOUT_S):
             held = clock()

@@ -31,7 +31,10 @@ from typing import Any
 
 PARENT_ENV = "TELEOP_PARENT_PID"
 PARENT_POLL_S = 0.5
-GRACE_S = 10.0
+# A clean stop takes 0.5-2.4 s (nodes, link; a loaded 2-core machine); one that hangs (seen
+# rarely: a relay's or node's close blocked in Zenoh) is ended so that detection
+# (<= PARENT_POLL_S) plus this stays within issue 14's bound: nothing alive 5 s after kill -9.
+GRACE_S = 3.5
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 

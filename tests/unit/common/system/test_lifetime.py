@@ -25,14 +25,16 @@ REPO = Path(__file__).resolve().parents[3]
 # the child shares its stdout and says "ready" once armed
 _PARENT = """
 import subprocess, sys, time
-child = subprocess.Popen([sys.executable, "-c", sys.argv[1]], start_new_session=True)
+child = subprocess.Popen([sys.executable, "-c", *sys.argv[1:]], start_new_session=True)
 print(child.pid, flush=True)
 time.sleep(600)
 """
 _CHILD = """
-import os, time
+import os, signal, sys, time
 from zenoh_teleop.common.system.lifetime import die_with_parent
 die_with_parent(os.getppid(), poll_s=0.1)
+if sys.argv[1:] == ["hang"]:  # a clean stop that never ends: SIGTERM does nothing
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 print("ready", flush=True)
 time.sleep(600)
 """
@@ -66,25 +68,31 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_a_child_dies_when_its_parent_is_killed_with_9() -> None:
+@pytest.mark.parametrize("stop", ["clean", "hang"])
+def test_a_child_dies_when_its_parent_is_killed_with_9(stop: str) -> None:
+    """Within issue 14's 5 s, also when its clean stop hangs (ended GRACE_S after)."""
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    parent = subprocess.Popen(
-        [sys.executable, "-c", _PARENT, _CHILD], stdout=subprocess.PIPE, env=env
-    )
+    argv = [sys.executable, "-c", _PARENT, _CHILD, *(["hang"] if stop == "hang" else [])]
+    parent = subprocess.Popen(argv, stdout=subprocess.PIPE, env=env)
+    child = None
     try:
         assert parent.stdout is not None
         child = int(parent.stdout.readline())
         assert parent.stdout.readline().strip() == b"ready"  # the child armed its watch
         parent.kill()
         parent.wait()
-        deadline = time.monotonic() + 5.0
+        killed = time.monotonic()
+        deadline = killed + 5.0
         while _alive(child) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert not _alive(child), "the child outlived its parent's kill -9 by 5 s"
+        print(f"{stop}: gone {time.monotonic() - killed:.2f} s after the kill")
     finally:
         if parent.poll() is None:
             parent.kill()
             parent.wait()
+        if child is not None and _alive(child):  # its own session: not the parent's group
+            os.kill(child, signal.SIGKILL)
 
 
 def test_deferred_stop_signals_act_when_the_block_ends() -> None:
