@@ -238,15 +238,17 @@ def _bench_streams(
     wait_matched(pub_project, 10.0)
     wait_matched(pub_bare, 10.0)
 
-    # built positionally, as the endpoint builds it (keywords cost a NamedTuple ~2 µs more)
-    order = StateMessage._fields
-    head = tuple(fields[name] for name in order[: order.index("seq")])
-    tail = tuple(fields[name] for name in order[order.index("ts") + 1 :])
+    sid, role, mode, extra, inc = (fields[k] for k in ("sid", "role", "mode", "extra", "inc"))
+    p, zeta, vel, omega, f, tau = (fields[k] for k in _VECTOR_FIELDS)
 
     def send_project(k: int) -> None:
-        # the message's t carries the monotonic send time (the decoder only rejects the future)
+        # the message's t carries the monotonic send time (the decoder only rejects the future);
+        # built positionally, as the endpoint builds it (keywords cost a NamedTuple ~2 µs more)
         started = clock()
-        pub_project.put(encode(StateMessage(*head, k, started, k * 0.002, *tail)))
+        sent = StateMessage(
+            sid, role, k, started, k * 0.002, p, zeta, vel, omega, f, tau, mode, extra, inc
+        )
+        pub_project.put(encode(sent))
         put = clock()
         for data in project_in.take(_ARRIVAL_TIMEOUT_S):
             held = clock()
