@@ -30,7 +30,7 @@ CLOCK_OFFSET_ENV = "TELEOP_TEST_CLOCK_OFFSET_S"  # test only: shifts this proces
 MAX_TEST_OFFSET_S = 3600.0
 QUERY_HZ = 4.0
 QUERY_TIMEOUT_S = 1.0
-CLOSE_WAIT_S = 0.1  # for the thread between queries to see the stop
+CLOSE_WAIT_S = 0.1  # how long close() waits for the thread (it ends at once between queries)
 _QUERY = struct.Struct("<d")
 _REPLY = struct.Struct("<ddd")
 
@@ -157,7 +157,7 @@ class ClockSync:
         }
 
     def close(self) -> None:
-        """Stop the thread (before the session closes).
+        """Ask the thread to stop (before the session closes).
 
         A query in flight is not waited for: when the peer is gone (a run stopping) it would
         hold the stop for its whole timeout; the session's close ends it, and the daemon

@@ -70,6 +70,28 @@ def test_a_garbage_reply_is_counted_and_dropped(
         queryable.undeclare()
 
 
+def test_close_does_not_wait_for_a_query_in_flight(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    """A peer that stops answering (it is stopping too) must not hold our stop for the query's
+    1 s timeout; closing the session then ends the query and the thread."""
+    a, b = sessions
+    unanswered: list[zenoh.Query] = []  # kept: a dropped query would end with no reply at once
+    queryable = a.declare_queryable(clock_key("s1", "master"), unanswered.append)
+    sync = ClockSync(b, "s1", "master", time.time, rate_hz=20.0)
+    try:
+        wait_until(lambda: bool(unanswered), 20.0, "a query in flight")
+        started = time.monotonic()
+        sync.close()
+        closing_s = time.monotonic() - started
+        assert closing_s < 0.5, closing_s  # the old join waited for the query (up to 1 s)
+        b.close()
+        wait_until(lambda: not sync._thread.is_alive(), 0.5, "the thread to end with the session")
+    finally:
+        queryable.undeclare()
+        unanswered.clear()
+
+
 @pytest.mark.parametrize(("text", "value"), [("", 0.0), ("0.25", 0.25), ("-1.5", -1.5)])
 def test_the_test_offset_setting(text: str, value: float) -> None:
     assert clock_offset_from_env({CLOCK_OFFSET_ENV: text}) == value

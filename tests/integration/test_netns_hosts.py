@@ -2,8 +2,8 @@
 
 Every host is a network namespace on a private bridged subnet (:mod:`common.system.netns`);
 the processes are the README's commands run with ``ip netns exec``. One module-scoped fixture
-starts all recipes at once, each in its own topology, and waits for them; the tests read
-their run folders:
+runs the recipes one after another, each in its own topology, and waits for each; the tests
+read their run folders:
 
 * ``direct``: two hosts, ``--direct`` (master listens on its address, slave connects);
 * ``router``: four hosts, ``teleop router`` with master, slave and ``teleop link`` as clients;
@@ -59,7 +59,7 @@ if TYPE_CHECKING:  # conftest is not importable at run time under --import-mode=
 NETNS_OK, NETNS_WHY = netns_available()
 pytestmark = [
     pytest.mark.integration,
-    pytest.mark.timeout(240),
+    pytest.mark.timeout(420),  # the fixture runs five recipes (62-73 s here, up to 180 s each)
     pytest.mark.skipif(not NETNS_OK, reason=NETNS_WHY),
 ]
 
@@ -274,7 +274,7 @@ NODES = {"netns": ("run",)}  # the processes whose end is the recipe's end
 # (s2m median 883.2 ms at a load average of 6.7), three at a load of 6-9 likewise; two at once
 # (direct with router) came 60-75 ms late on a slower CI machine (router m2s 615 ms) and 4 ms
 # late here with two CPU-bound processes beside them, where one at a time stayed within 1.2 ms.
-WAVES = (("direct",), ("router",), ("tls",), ("mtls",), ("netns",))
+RECIPES = ("direct", "router", "tls", "mtls", "netns")
 
 
 def root_links() -> list[str]:
@@ -336,27 +336,24 @@ def root_links_before() -> list[str]:
 def recipes(
     tmp_path_factory: pytest.TempPathFactory, root_links_before: list[str]
 ) -> Iterator[dict[str, Recipe]]:
-    """The recipes in :data:`WAVES`, each wave's at once on their own hosts; all finished when
-    this yields."""
+    """The :data:`RECIPES`, one after another, each on its own hosts; all finished when this
+    yields."""
     root = tmp_path_factory.mktemp("hosts")
     rigs: dict[str, HostRig] = {}
     results: dict[str, Recipe] = {}
     try:
-        for wave in WAVES:
-            for name in wave:
-                rigs[name] = HostRig(HOSTS[name], root / name)
-                start_recipe(name, rigs[name], sid_of(name))
+        for name in RECIPES:
+            rig = rigs[name] = HostRig(HOSTS[name], root / name)
+            start_recipe(name, rig, sid_of(name))
 
-            def finished(wave: tuple[str, ...] = wave) -> bool:
-                for name in wave:
-                    rig = rigs[name]
-                    waiting = name in ("tls", "mtls") and "intruder" not in rig.procs
-                    if waiting and telemetry_started(rig.folder / "run"):
-                        start_intruder(rig, name, sid_of(name))
-                return all(rigs[n].done(*nodes_of(n)) for n in wave)
+            def finished(name: str = name, rig: HostRig = rig) -> bool:
+                waiting = name in ("tls", "mtls") and "intruder" not in rig.procs
+                if waiting and telemetry_started(rig.folder / "run"):
+                    start_intruder(rig, name, sid_of(name))
+                return rig.done(*nodes_of(name))
 
-            wait_until(finished, DEADLINE_S, f"the nodes of {', '.join(wave)} to finish", 0.2)
-            results.update({name: finish(name, rigs[name]) for name in wave})
+            wait_until(finished, DEADLINE_S, f"the nodes of the {name} recipe to finish", 0.2)
+            results[name] = finish(name, rig)
         yield results
     finally:
         for rig in rigs.values():
@@ -385,9 +382,9 @@ def test_the_measured_link_delays_are_the_scenarios(
 ) -> None:
     """Medians within 3 ms of the set delays (``--direct``: no link, the network's own).
 
-    Measured 540.8-541.1 / 880.5-880.8 ms; the issue's 2 ms held in those runs, but two TLS
-    recipes at once on two cores came in 2-3 ms late (both Zenoh hops, TLS and the receive
-    stamp add to the link's hold), so the bound is 3 ms, as in test_teleop_run."""
+    Measured 540.4-541.2 / 880.4-880.8 ms one recipe at a time (the hops, TLS and the receive
+    stamp add to the link's hold); the issue's 2 ms, but a loaded machine made medians 2-3 ms
+    late, so the bound is 3 ms, as in test_teleop_run."""
     link = recipes[name].summary["link"]
     medians = (link["m2s"]["delay_ms"]["median"], link["s2m"]["delay_ms"]["median"])
     relay = {d: link[d]["relay_timing_error_ms"] for d in ("m2s", "s2m")}  # the link's own share
@@ -422,9 +419,9 @@ def test_a_clock_offset_between_hosts_is_measured_and_the_delays_corrected(
     raw = {d: link[d]["delay_ms_raw"]["median"] for d in ("m2s", "s2m")}
     print(f"clock offsets (ms): {offsets} ± {uncertainty}; raw delay medians (ms): {raw}")
     offset_ms = 1e3 * SLAVE_CLOCK_OFFSET_S
-    # The true offset lies within the estimate's stated bound (half its best round trip, plus
-    # the clock reads), and that bound stays small: 0.3-0.5 ms on idle namespaces, 1.8 ms on a
-    # loaded CI machine (where its estimate was 248.8 ms).
+    # The true offset lies within the estimate's stated bound (half its best round trip; 0.05 ms
+    # allowed for rounding), and that bound stays small: 0.25-0.5 ms on idle namespaces, 1.8 ms
+    # on a loaded CI machine (where its estimate was 248.8 ms).
     for role, true_ms in (("master", offset_ms), ("slave", -offset_ms)):
         assert abs(offsets[role] - true_ms) <= uncertainty[role] + 0.05, (role, offsets)
         assert uncertainty[role] <= 5.0, (role, uncertainty)
@@ -432,7 +429,7 @@ def test_a_clock_offset_between_hosts_is_measured_and_the_delays_corrected(
     assert raw["m2s"] == pytest.approx(540.0 + offset_ms, abs=3.0)
     assert raw["s2m"] == pytest.approx(880.0 - offset_ms, abs=3.0)
     for recipe in recipes.values():  # the others' clocks agree (one machine), secured too:
-        if recipe.name != "router":  # 0 lies within the uncertainty bound (+ clock reads)
+        if recipe.name != "router":  # 0 lies within the uncertainty bound (+ rounding)
             for role, report in recipe.summary["clock_offset"].items():
                 bound_ms = report["uncertainty_ms"] + 0.05
                 assert abs(report["offset_ms"]) <= bound_ms, (recipe.name, role, report)

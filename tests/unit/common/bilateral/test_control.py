@@ -129,6 +129,7 @@ def test_coordination_law_copies_its_gains_and_keeps_them_read_only() -> None:
     law = AttitudeCoordinationLaw(K_r=K_r, K_omega=K_omega, damping=d)
     own, peer = state(zeta=(0.1, -0.2, 0.3), omega=(0.1, 0.2, -0.3)), state(zeta=(0.0, 0.2, 0.1))
     before = law.torque(own, peer)
+    assert not any(np.shares_memory(a, b) for a, b in ((law.K_r, K_r), (law.K_omega, K_omega)))
     K_r *= 10.0  # the caller's arrays are not the law's
     K_omega[:] = 0.0
     for gains in (law.K_r, law.K_omega, law.damping):

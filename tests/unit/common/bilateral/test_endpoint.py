@@ -47,6 +47,7 @@ def test_each_field_of_the_message_comes_from_its_source() -> None:
     assert (msg.sid, msg.role, msg.seq, msg.t, msg.ts) == (master.sid, "master", 0, 0.5, 0.25)
     assert (msg.p, msg.zeta, msg.vel, msg.omega) == tuple(own)
     assert (msg.f, msg.tau, msg.mode, msg.inc) == (*external, master.supervisor.mode, 1234)
+    assert dict(msg.extra) == master.controller.outgoing()  # the law's fields (no peer yet)
 
 
 def test_forgetting_the_peer_makes_its_state_stale_at_once() -> None:

@@ -72,7 +72,7 @@ def _alive(pid: int) -> bool:
 def test_a_child_dies_when_its_parent_is_killed_with_9(stop: str) -> None:
     """Within issue 14's 5 s, also when its clean stop hangs (ended GRACE_S after)."""
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    argv = [sys.executable, "-c", _PARENT, _CHILD, *(["hang"] if stop == "hang" else [])]
+    argv = [sys.executable, "-c", _PARENT, _CHILD, *([] if stop == "clean" else [stop])]
     parent = subprocess.Popen(argv, stdout=subprocess.PIPE, env=env)
     child = None
     try:
