@@ -83,9 +83,7 @@ def test_kill_9_of_the_launcher_leaves_no_process_of_the_run(
     killed = time.monotonic()
     os.kill(proc.pid, signal.SIGKILL)
     proc.popen.wait()
-    deadline = killed + ALL_GONE_S
-    while any(proc_table.is_running(p) for p in run_pids) and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_until(lambda: not any(map(proc_table.is_running, run_pids)), ALL_GONE_S, poll_s=0.05)
     alive = {p: proc_table_cmd(p) for p in run_pids if proc_table.is_running(p)}
     gone_s = time.monotonic() - killed
     print(

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from zenoh_teleop.common.runtime.waiting import wait_until
 from zenoh_teleop.common.system.lifetime import (
     StopSignals,
     Terminated,
@@ -77,15 +78,13 @@ def test_a_child_dies_when_its_parent_is_killed_with_9(stop: str) -> None:
     child = None
     try:
         assert parent.stdout is not None
-        child = int(parent.stdout.readline())
+        child = pid = int(parent.stdout.readline())
         assert parent.stdout.readline().strip() == b"ready"  # the child armed its watch
         parent.kill()
         parent.wait()
         killed = time.monotonic()
-        deadline = killed + 5.0
-        while _alive(child) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not _alive(child), "the child outlived its parent's kill -9 by 5 s"
+        gone = wait_until(lambda: not _alive(pid), 5.0, poll_s=0.05)
+        assert gone, "the child outlived its parent's kill -9 by 5 s"
         print(f"{stop}: gone {time.monotonic() - killed:.2f} s after the kill")
     finally:
         if parent.poll() is None:
