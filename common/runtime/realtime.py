@@ -110,13 +110,20 @@ class StopFlag(threading.Event):
 
     def __init__(self) -> None:
         super().__init__()
-        self.signal_name = ""
+        self.signal_name = ""  # the first stopping signal's name
+        self._signalled = False
 
     def install(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handler)
 
     def _handler(self, signum: int, _frame: FrameType | None) -> None:
+        # Only the first signal sets the Event. A later one (the parent-death SIGTERM and the
+        # parent-watch's own, Ctrl-C twice) can interrupt this very handler inside set(),
+        # which holds the Event's lock: setting again there would wait on that lock forever.
+        if self._signalled:
+            return
+        self._signalled = True
         self.signal_name = signal.Signals(signum).name
         self.set()
 

@@ -31,9 +31,10 @@ from typing import Any
 
 PARENT_ENV = "TELEOP_PARENT_PID"
 PARENT_POLL_S = 0.5
-# A clean stop takes 0.5-2.4 s (nodes, link; a loaded 2-core machine); one that hangs (seen
-# rarely: a relay's or node's close blocked in Zenoh) is ended so that detection
-# (<= PARENT_POLL_S) plus this stays within issue 14's bound: nothing alive 5 s after kill -9.
+# A clean stop takes 0.3-2.4 s (nodes, link; a loaded 2-core machine); one that hangs is
+# ended so that detection (<= PARENT_POLL_S) plus this stays within issue 14's bound: nothing
+# alive 5 s after kill -9. (The hang seen, a repeated SIGTERM deadlocking the stop flag's
+# handler, is fixed in StopFlag; this bounds whatever else may hang.)
 GRACE_S = 3.5
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
