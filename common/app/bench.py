@@ -327,6 +327,53 @@ def bench_transport(n: int = 2000, rate_hz: float = 500.0) -> dict[str, Any]:
     }
 
 
+_PAUSES = ("none", "sleep", "spin")
+
+
+def _pause(kind: str, seconds: float) -> None:
+    """Nothing, ``time.sleep``, or a busy wait on the clock, for ``seconds`` (s)."""
+    if kind == "sleep":
+        time.sleep(seconds)
+    elif kind == "spin":
+        until = time.perf_counter() + seconds
+        while time.perf_counter() < until:
+            pass
+
+
+def bench_decode_after_pause(n: int = 1000, period_s: float = 0.002) -> dict[str, Any]:
+    """Decode time (µs, median and p99) of one state message right after each of three
+    pauses of ``period_s``: none (back to back), a sleep (what a real-time tick's decode
+    follows), and a busy wait of the same length; ``n`` decodes per pause, in alternating
+    blocks of 50 so the three see the same machine.
+
+    The same bytes take the same path in all three; what sleep costs over spin is the price
+    of an idle CPU's wake-up (caches and predictors lost while halted), not the decoder's.
+    """
+    from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
+
+    fields = _fields(_state_message(0, 0.0))
+    encoder, decoder = StateEncoder(), StateDecoder(sid="bench", role="master")
+    times: dict[str, list[float]] = {kind: [] for kind in _PAUSES}
+    clock = time.perf_counter
+    blocks = range(0, n, 50)
+    schedule = [kind for b in blocks for kind in _PAUSES for _ in range(min(50, n - b))]
+    for k, kind in enumerate(schedule):
+        now = time.time()
+        data = encoder.encode(StateMessage(**{**fields, "seq": k, "t": now, "ts": now}))
+        _pause(kind, period_s)
+        started = clock()
+        decoded = decoder.decode(data, now)
+        finished = clock()
+        if decoded is None:
+            raise RuntimeError(f"bench message {k} rejected: {decoder.last_rejection}")
+        times[kind].append(finished - started)
+    return {
+        "messages_per_pause": n,
+        "pause_s": period_s,
+        **{f"after_{kind}": _percentiles_us(times[kind]) for kind in _PAUSES},
+    }
+
+
 def bench_link(seconds: float = 10.0, rate_hz: float = 500.0) -> dict[str, Any]:
     """Delay accuracy of a real ``teleop link`` process at 540/880 ms, 500 Hz both ways."""
     import os
@@ -572,6 +619,7 @@ def run_benchmarks(
         report["sim"] = bench_sim(seconds)
     if transport or everything:
         report["transport"] = bench_transport()
+        report["decode_after_pause"] = bench_decode_after_pause()
         report["link"] = bench_link()
         report["loop"] = bench_loop(seconds)
     if camera or everything:

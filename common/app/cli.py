@@ -268,7 +268,8 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--transport",
         action="store_true",
-        help="state-path latency vs bare Zenoh, link delay accuracy, loop timing of teleop run",
+        help="state-path latency vs bare Zenoh, decode after a sleep vs a spin, link delay "
+        "accuracy, loop timing of teleop run",
     )
     bench.add_argument(
         "--sweep", action="store_true", help="sweep throughput (4 x 10 points of 30 s, all cores)"
