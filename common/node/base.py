@@ -35,7 +35,8 @@ class FeatureSource(Protocol):
     """A camera: features of the target for the true relative pose at time ``t_s``.
 
     ``camera`` is the intrinsics the observer is given and ``points_o`` (n, 3) the target
-    points that ``FeatureFrame.ids`` index; a source with images also has ``last_image``.
+    points that ``FeatureFrame.ids`` index; a source with images also has ``last_image``,
+    one that renders in a worker process ``send_held()`` (see ``EndpointNode.after_publish``).
     """
 
     camera: PinholeCamera
@@ -87,7 +88,8 @@ class EndpointNode(ABC):
 
     The runtimes read ``decoder``, ``supervisor``, ``verdict``, ``warnings``, ``counters`` and
     ``status_p_co``, set ``peer_alive`` and ``incarnation``, and call :meth:`deliver`,
-    :meth:`tick` and :meth:`close`; a node kind provides the abstract members and ``endpoint``.
+    :meth:`tick`, :meth:`after_publish` and :meth:`close`; a node kind provides the abstract
+    members and ``endpoint``.
     """
 
     role: Role
@@ -110,6 +112,13 @@ class EndpointNode(ABC):
     @abstractmethod
     def tick(self) -> bytes:
         """One control period; returns the encoded outgoing state message."""
+
+    def after_publish(self) -> None:
+        """Work the tick leaves until its messages are out (both runtimes call it right
+        after handing over the tick's state message and side outputs): a camera worker's
+        next render request, so the render does not share the CPU with the tick. Nothing by
+        default."""
+        return None
 
     @abstractmethod
     def close(self) -> None:

@@ -85,6 +85,8 @@ class TeleopNode(EndpointNode):
         self.scenario = scenario
         self.world = world
         self.features = features
+        # a camera worker's next render request waits until the tick's message is out
+        self._send_held: Callable[[], None] | None = getattr(features, "send_held", None)
         self.external = external
         self._wall = wall_clock
         self._telemetry = telemetry
@@ -236,6 +238,10 @@ class TeleopNode(EndpointNode):
             "n_features": self._feature_count,
             **self.endpoint.telemetry_columns(own),
         }
+
+    def after_publish(self) -> None:
+        if self._send_held is not None:
+            self._send_held()
 
     def close(self) -> None:
         self.world.close()

@@ -118,8 +118,10 @@ def run_lockstep(
                 if master_due:
                     _deliver(lines["s2m"], master, now)
                     _send(policies["m2s"], lines["m2s"], master.tick(), now)
+                    master.after_publish()
                 if slave_due:
                     _send(policies["s2m"], lines["s2m"], slave.tick(), now)
+                    slave.after_publish()
                 if tick_times is not None:
                     tick_times.append(clock() - t0)
                 if progress is not None and k % progress_every == 0:

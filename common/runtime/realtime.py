@@ -324,12 +324,15 @@ def _loop(
     duration = scenario.run.duration_s
     rate = record.rate = RateLoop(node.dt_s)
     delays = record.delays_s  # bounded whatever the duration
+    work, frame_work = record.work_s, record.frame_tick_work_s
+    counters = node.counters
     offset_s = math.nan  # the peer's clock minus ours, refreshed with the status
     status_period = 1.0 / opts.status_hz
     next_status = next_liveliness = time.monotonic()
     _follow_peer(node, io.watch)
     while True:
-        if time.monotonic() >= next_liveliness:  # a dead peer holds the slave at once
+        started, frames = time.monotonic(), counters.frames
+        if started >= next_liveliness:  # a dead peer holds the slave at once
             next_liveliness = time.monotonic() + LIVELINESS_PERIOD_S
             _follow_peer(node, io.watch)
             _handle_commands(node, io)
@@ -353,6 +356,7 @@ def _loop(
             extra_payload = produce()
             if extra_payload is not None:
                 pub.put(extra_payload)
+        node.after_publish()
         if not node.verdict.stable:
             return (
                 ExitCode.UNSTABLE,
@@ -365,6 +369,10 @@ def _loop(
             offset_s = _log_clock(node, io, offset_s)
             if not math.isnan(offset_s):
                 node.endpoint.peer_clock_offset_s = offset_s
+        spent = time.monotonic() - started
+        work.add(spent)
+        if counters.frames != frames:
+            frame_work.add(spent)
         rate.wait()
 
 
@@ -429,6 +437,9 @@ class LoopRecord:
     rate: RateLoop | None = None
     io: _NodeIo | None = None
     delays_s: Reservoir = field(default_factory=Reservoir)  # peer delay per accepted message (s)
+    # a loop iteration's own time (s, wake-up to sleep): every tick, and those taking a frame
+    work_s: Reservoir = field(default_factory=Reservoir)
+    frame_tick_work_s: Reservoir = field(default_factory=Reservoir)
     # the same, corrected by the clock offset estimate once there is one (s)
     corrected_delays_s: Reservoir = field(default_factory=Reservoir)
 
@@ -457,5 +468,7 @@ class LoopRecord:
                 "overruns": st.overruns,
                 "lateness_median_ms": st.lateness_median_s * 1e3,
                 "lateness_p99_ms": st.lateness_p99_s * 1e3,
+                "work_ms": self.work_s.stats(scale=1e3),
+                "frame_tick_work_ms": self.frame_tick_work_s.stats(scale=1e3),
             }
         return out

@@ -6,12 +6,18 @@ period) overruns the period at every frame. :class:`WorkerFeatureSource` is the 
 feature source (``camera``, ``points_o``, ``capture(g_co_true, t_s) -> FeatureFrame``,
 ``last_image``) whose renderer and detector live in a worker process.
 
-Latency: one frame, like a real camera. ``capture(g, t)`` hands ``(g, t)`` to the worker and
-returns the frame of the *previous* request, stamped (``FeatureFrame.t_s``) with the time
-its image was taken, i.e. the previous capture's ``t``. The worker renders the initial pose
-as soon as it starts, so the first capture returns the initial view (the camera was running
-before the first tick). Put exactly: the k-th frame returned equals the k-th frame of an
-in-process ``RenderedFeatureSource`` (same spec, same generator state) fed the poses
+Latency: one frame, like a real camera. ``capture(g, t)`` returns the frame of the
+*previous* request, stamped (``FeatureFrame.t_s``) with the time its image was taken, i.e.
+the previous capture's ``t``, and holds ``(g, t)`` as the next request until
+:meth:`~WorkerFeatureSource.send_held` hands it to the worker. The runtimes call that once
+the tick's messages are out (``EndpointNode.after_publish``), so the worker renders while
+the node sleeps instead of beside the rest of its tick (both nodes take their frames at the
+same instants, so two renders would otherwise overlap two frame ticks). ``collect`` sends a
+request still held first: a caller that never calls ``send_held`` gets the same frames,
+only waiting for each render. The worker renders the initial pose as soon as it starts, so
+the first capture returns the initial view (the camera was running before the first tick).
+Put exactly: the k-th frame returned equals the k-th frame of an in-process
+``RenderedFeatureSource`` (same spec, same generator state) fed the poses
 ``g_co_initial, g_0, g_1, ...``.
 
 One code path for real and simulated time: ``capture`` always waits for the previous
@@ -388,6 +394,7 @@ class WorkerFeatureSource:
         self._seq = 0
         self._pending: int | None = None  # seq of the request the worker is working on
         self._ready: tuple[Any, ...] | None = None  # its reply, if it came in early
+        self._held: bytes | None = None  # the next request, packed, until send_held
         self._returned_seq: int | None = None
         self._image: NDArray[np.uint8] | None = None
         self._times: dict[str, collections.deque[float]] = {
@@ -435,10 +442,13 @@ class WorkerFeatureSource:
 
     def submit(self, g_co_true: Array, t_s: float) -> None:
         """Hand the worker a pose to render; at most one request is outstanding."""
+        self._send_request(_pack_request(self._seq, g_co_true, float(t_s)))
+
+    def _send_request(self, request: bytes) -> None:
+        """Send a packed request (numbered ``self._seq``) and count it outstanding."""
         self._check_open()
         if self._pending is not None:
             raise CameraWorkerError(f"{self.name} worker: request {self._pending} still pending")
-        request = _pack_request(self._seq, g_co_true, float(t_s))
         try:
             self._conn.send_bytes(request)
         except OSError as exc:
@@ -447,8 +457,10 @@ class WorkerFeatureSource:
         self._seq += 1
 
     def collect(self) -> FeatureFrame:
-        """Wait (up to ``frame_timeout_s``) for the outstanding request's frame."""
+        """Wait (up to ``frame_timeout_s``) for the outstanding request's frame (sending a
+        held request first)."""
         self._check_open()
+        self.send_held()
         if self._pending is None:
             raise CameraWorkerError(f"{self.name} worker: no request to collect")
         started = time.perf_counter()
@@ -469,11 +481,23 @@ class WorkerFeatureSource:
         return frame
 
     def capture(self, g_co_true: Array, t_s: float) -> FeatureFrame:
-        """The frame of the previous request (image time in ``t_s``); renders ``g_co_true``
-        at ``t_s`` for the next call."""
+        """The frame of the previous request (image time in ``t_s``); holds ``g_co_true`` at
+        ``t_s`` as the next request, which :meth:`send_held` (or the next capture) sends."""
         frame = self.collect()
-        self.submit(g_co_true, t_s)
+        self._held = _pack_request(self._seq, g_co_true, float(t_s))  # checked here
         return frame
+
+    @property
+    def request_held(self) -> bool:
+        """Whether a capture's next request waits for :meth:`send_held`."""
+        return self._held is not None
+
+    def send_held(self) -> None:
+        """Hand the worker the request the last capture held, if any."""
+        held = self._held
+        if held is not None:
+            self._held = None
+            self._send_request(held)
 
     @property
     def last_image(self) -> NDArray[np.uint8] | None:

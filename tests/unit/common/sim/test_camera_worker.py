@@ -66,14 +66,21 @@ def in_process_frames(spec: RenderedCameraSpec, seed: int) -> list:
     return out
 
 
-def test_frames_equal_the_in_process_sources_one_frame_late() -> None:
+@pytest.mark.parametrize("send_held", [True, False], ids=["sent-after-each", "sent-by-capture"])
+def test_frames_equal_the_in_process_sources_one_frame_late(send_held: bool) -> None:
     expected = in_process_frames(NOISY, seed=7)
     with WorkerFeatureSource(LAYOUT, NOISY, np.random.default_rng(7), POSES[0]) as worker:
         got = []
-        # capture k hands over pose k+1 and returns the frame of the request before it: the
-        # initial pose (rendered at start) first, then POSES[1], ...
+        # capture k holds pose k+1 and returns the frame of the request before it: the
+        # initial pose (rendered at start) first, then POSES[1], ...; a held request goes
+        # out with send_held (a runtime's after_publish) or else with the next collect
         for k in range(1, len(POSES)):
             got.append(worker.capture(POSES[k], k * FRAME_DT))
+            assert worker.request_held
+            if send_held:
+                worker.send_held()
+                assert not worker.request_held
+                worker.send_held()  # nothing held: nothing sent
             if k == 2:
                 image = worker.last_image
                 assert image is not None
@@ -203,8 +210,12 @@ def test_a_node_with_a_rendered_camera_runs_it_in_a_worker_that_close_stops() ->
         assert isinstance(node.world, WorldWithCamera)
         pid = node.features.pid
         assert pid is not None and running(pid)
-        for _ in range(40):  # 80 ms: 3 frames at 30 Hz
+        for k in range(40):  # 80 ms: 3 frames at 30 Hz
             node.tick()
+            if k == 0:  # a frame tick: its render request waits for the message to be out
+                assert node.features.request_held
+            node.after_publish()
+            assert not node.features.request_held
         assert node.counters.frames == 3 and node.counters.frames_without_features == 0
     finally:
         node.close()

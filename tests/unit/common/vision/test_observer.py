@@ -373,3 +373,29 @@ def test_estimate_velocity_explains_the_rate_of_the_estimate() -> None:
     np.testing.assert_allclose(
         V_est, explained, atol=1e-4 * float(np.linalg.norm(V_est - V)) + 1e-9
     )
+
+
+def test_a_frame_of_collinear_points_is_measured_by_least_squares() -> None:
+    """Collinear points leave the rotation about their line unobservable (J of rank 5, JᵀJ
+    singular): the 6x6 solve fails and the error is lstsq's minimum-norm solution."""
+    g = true_pose()
+    line = np.array([[x, 0.0, 0.0] for x in (-0.2, -0.1, 0.0, 0.1, 0.2)])
+    obs = VisualMotionObserver(make_camera(), line, np.full(6, 5.0), g @ inverse(initial_error()))
+    cam = obs.camera
+    pixels = cam.project(g, line)
+    predicted, J = cam.features_and_jacobian(obs.g_co, line)
+    assert np.linalg.matrix_rank(J) == 5
+    assert obs.correct(FeatureFrame(np.arange(len(line)), pixels, 0.0)) is True
+    expected = np.linalg.lstsq(J, pixels.reshape(-1) - predicted, rcond=None)[0]
+    np.testing.assert_allclose(obs.error, expected, rtol=1e-9, atol=1e-12)
+
+
+def test_the_measured_error_is_the_least_squares_solution() -> None:
+    g = true_pose()
+    obs = make_observer(g, gain=5.0)
+    cam, pts = obs.camera, obs.points_o
+    pixels = cam.project(g, pts)
+    predicted, J = cam.features_and_jacobian(obs.g_co, pts)
+    assert obs.correct(FeatureFrame(np.arange(N_POINTS), pixels, 0.0))
+    expected = np.linalg.lstsq(J, pixels.reshape(-1) - predicted, rcond=None)[0]
+    np.testing.assert_allclose(obs.error, expected, rtol=1e-9, atol=1e-15)
