@@ -331,7 +331,8 @@ _PAUSES = ("none", "sleep", "spin")
 
 
 def _pause(kind: str, seconds: float) -> None:
-    """Nothing, ``time.sleep``, or a busy wait on the clock, for ``seconds`` (s)."""
+    """``time.sleep`` ("sleep") or a busy wait on the clock ("spin") for ``seconds`` (s);
+    any other kind is no pause."""
     if kind == "sleep":
         time.sleep(seconds)
     elif kind == "spin":
@@ -346,8 +347,9 @@ def bench_decode_after_pause(n: int = 1000, period_s: float = 0.002) -> dict[str
     follows), and a busy wait of the same length; ``n`` decodes per pause, in alternating
     blocks of 50 so the three see the same machine.
 
-    The same bytes take the same path in all three; what sleep costs over spin is the price
-    of an idle CPU's wake-up (caches and predictors lost while halted), not the decoder's.
+    The same bytes take the same path in all three, so what the sleep adds over the busy
+    wait is the cost of resuming an idle CPU (on this VM probably its caches, lost while the
+    vCPU was halted), not of the decoder's work. 50 untimed decodes come first.
     """
     from zenoh_teleop.common.bilateral.messages import StateDecoder, StateEncoder, StateMessage
 
@@ -357,7 +359,7 @@ def bench_decode_after_pause(n: int = 1000, period_s: float = 0.002) -> dict[str
     clock = time.perf_counter
     blocks = range(0, n, 50)
     schedule = [kind for b in blocks for kind in _PAUSES for _ in range(min(50, n - b))]
-    for k, kind in enumerate(schedule):
+    for k, kind in enumerate(["warm-up"] * 50 + schedule):
         now = time.time()
         data = encoder.encode(StateMessage(**{**fields, "seq": k, "t": now, "ts": now}))
         _pause(kind, period_s)
@@ -366,7 +368,8 @@ def bench_decode_after_pause(n: int = 1000, period_s: float = 0.002) -> dict[str
         finished = clock()
         if decoded is None:
             raise RuntimeError(f"bench message {k} rejected: {decoder.last_rejection}")
-        times[kind].append(finished - started)
+        if kind in times:
+            times[kind].append(finished - started)
     return {
         "messages_per_pause": n,
         "pause_s": period_s,

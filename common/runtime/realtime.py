@@ -437,11 +437,11 @@ class LoopRecord:
     rate: RateLoop | None = None
     io: _NodeIo | None = None
     delays_s: Reservoir = field(default_factory=Reservoir)  # peer delay per accepted message (s)
+    # the same, corrected by the clock offset estimate once there is one (s)
+    corrected_delays_s: Reservoir = field(default_factory=Reservoir)
     # a loop iteration's own time (s, wake-up to sleep): every tick, and those taking a frame
     work_s: Reservoir = field(default_factory=Reservoir)
     frame_tick_work_s: Reservoir = field(default_factory=Reservoir)
-    # the same, corrected by the clock offset estimate once there is one (s)
-    corrected_delays_s: Reservoir = field(default_factory=Reservoir)
 
     def report(self) -> dict[str, Any]:
         out: dict[str, Any] = {"peer_delay_ms": _delay_stats_ms(self.delays_s)}

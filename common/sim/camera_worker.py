@@ -441,7 +441,9 @@ class WorkerFeatureSource:
         return not self._close.alive
 
     def submit(self, g_co_true: Array, t_s: float) -> None:
-        """Hand the worker a pose to render; at most one request is outstanding."""
+        """Hand the worker a pose to render; at most one request is outstanding, held or sent."""
+        if self._held is not None:
+            raise CameraWorkerError(f"{self.name} worker: a captured request is held")
         self._send_request(_pack_request(self._seq, g_co_true, float(t_s)))
 
     def _send_request(self, request: bytes) -> None:
@@ -484,7 +486,8 @@ class WorkerFeatureSource:
         """The frame of the previous request (image time in ``t_s``); holds ``g_co_true`` at
         ``t_s`` as the next request, which :meth:`send_held` (or the next capture) sends."""
         frame = self.collect()
-        self._held = _pack_request(self._seq, g_co_true, float(t_s))  # checked here
+        # checked and numbered now: nothing else is sent while it is held (submit refuses)
+        self._held = _pack_request(self._seq, g_co_true, float(t_s))
         return frame
 
     @property

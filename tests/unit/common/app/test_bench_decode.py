@@ -28,9 +28,9 @@ def test_every_pause_decodes_its_share_of_accepted_messages(
     pauses: list[str] = []
     monkeypatch.setattr(bench, "_pause", lambda kind, seconds: pauses.append(kind))
     report = bench.bench_decode_after_pause(n=60, period_s=0.001)
-    # blocks of 50, alternating: 50 none, 50 sleep, 50 spin, then 10 more of each
-    assert pauses[:150] == ["none"] * 50 + ["sleep"] * 50 + ["spin"] * 50
-    assert {kind: pauses.count(kind) for kind in bench._PAUSES} == dict.fromkeys(bench._PAUSES, 60)
+    # 50 untimed, then blocks of 50, alternating: 50 none, 50 sleep, 50 spin, 10 more of each
+    assert pauses[:200] == ["warm-up"] * 50 + ["none"] * 50 + ["sleep"] * 50 + ["spin"] * 50
+    assert pauses[200:] == ["none"] * 10 + ["sleep"] * 10 + ["spin"] * 10
     assert report["messages_per_pause"] == 60 and report["pause_s"] == 0.001
     for kind in bench._PAUSES:
         stats = report[f"after_{kind}"]

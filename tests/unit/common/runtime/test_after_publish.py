@@ -7,12 +7,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from zenoh_teleop.common.app.roles import build_role
 from zenoh_teleop.common.config import Scenario, load_scenario
 from zenoh_teleop.common.config.errors import ExitCode
 from zenoh_teleop.common.node.base import EndpointNode
 from zenoh_teleop.common.runtime import realtime
 from zenoh_teleop.common.runtime.lockstep import run_lockstep
+from zenoh_teleop.common.sim.camera_worker import WorkerFeatureSource
 
 Events = list[tuple[str, str]]
 
@@ -65,12 +68,16 @@ class _Recorder:
         pass
 
 
+@pytest.mark.parametrize("camera", ["analytic", "rendered-in-a-worker"])
 def test_the_real_time_loop_calls_after_publish_once_the_tick_s_messages_are_out(
-    tmp_path: Path,
+    tmp_path: Path, camera: str
 ) -> None:
     events: Events = []
-    scenario = load_scenario("paper-contact", duration_s=0.02)
+    overrides = ["camera.mode=analytic"] if camera == "analytic" else ["camera.worker=true"]
+    scenario = load_scenario("paper-experiment", overrides, duration_s=0.02)
     node = recording(build_role("master", scenario, "t", time.time), events)
+    worker = getattr(node, "features", None)
+    assert isinstance(worker, WorkerFeatureSource) == (camera != "analytic")
     produce: Callable[[], bytes | None] = lambda: events.append(("io", "side")) or b"x"  # noqa: E731
     io = realtime._NodeIo(
         publisher=_Recorder(events, "state"),
@@ -85,6 +92,8 @@ def test_the_real_time_loop_calls_after_publish_once_the_tick_s_messages_are_out
     record = realtime.LoopRecord()
     try:
         code, reason = realtime._loop(scenario, node, io, realtime.StopFlag(), opts, record)
+        # the frame tick's render request went out in after_publish, not at the next frame
+        assert not (isinstance(worker, WorkerFeatureSource) and worker.request_held)
     finally:
         node.close()
     assert (code, reason) == (ExitCode.OK, "completed")
@@ -95,4 +104,4 @@ def test_the_real_time_loop_calls_after_publish_once_the_tick_s_messages_are_out
     loop = record.report()["loop"]
     assert loop["work_ms"]["count"] == 10 and loop["frame_tick_work_ms"]["count"] == 1
     assert 0.0 < loop["work_ms"]["median"] <= loop["work_ms"]["max"]
-    assert loop["frame_tick_work_ms"]["max"] <= loop["work_ms"]["max"]
+    assert loop["frame_tick_work_ms"]["median"] > 0.0

@@ -81,6 +81,9 @@ def test_frames_equal_the_in_process_sources_one_frame_late(send_held: bool) -> 
                 worker.send_held()
                 assert not worker.request_held
                 worker.send_held()  # nothing held: nothing sent
+            elif k == 1:
+                with pytest.raises(CameraWorkerError, match="held"):
+                    worker.submit(POSES[k], k * FRAME_DT)  # one request at a time
             if k == 2:
                 image = worker.last_image
                 assert image is not None

@@ -376,8 +376,9 @@ def test_estimate_velocity_explains_the_rate_of_the_estimate() -> None:
 
 
 def test_a_frame_of_collinear_points_is_measured_by_least_squares() -> None:
-    """Collinear points leave the rotation about their line unobservable (J of rank 5, JᵀJ
-    singular): the 6x6 solve fails and the error is lstsq's minimum-norm solution."""
+    """Points on the object's x axis leave the rotation about it unobservable (a zero column
+    of J, rank 5, JᵀJ exactly singular): the 6x6 solve fails and the error is lstsq's
+    minimum-norm solution."""
     g = true_pose()
     line = np.array([[x, 0.0, 0.0] for x in (-0.2, -0.1, 0.0, 0.1, 0.2)])
     obs = VisualMotionObserver(make_camera(), line, np.full(6, 5.0), g @ inverse(initial_error()))
