@@ -507,7 +507,7 @@ def bench_camera_node(seconds: float = 10.0) -> dict[str, Any]:
     the control tick, and with the analytic camera, one after the other in this run.
 
     ``overrun_frac`` sums up the three runs (worst node of each); ``worker_overrun_ratio``
-    divides the worker's by the analytic run's (the acceptance figure: within about 1.5).
+    divides the worker's by the analytic run's (None when the analytic run had none).
     """
     from zenoh_teleop.common.sim.camera_worker import bench_worker
     from zenoh_teleop.common.sim.rendered_camera import bench_camera
