@@ -689,9 +689,23 @@ def _one_line(exc: BaseException) -> str:
     return text if len(text) <= 200 else text[:197] + "..."
 
 
+def _check_bench_seconds(seconds: float) -> None:
+    """``--seconds`` becomes the benchmarks' run durations: the range of ``run.duration_s``."""
+    import dataclasses
+
+    from zenoh_teleop.common.config.sections import RunConfig
+    from zenoh_teleop.common.math.checks import in_range, range_text
+
+    meta = next(f.metadata for f in dataclasses.fields(RunConfig) if f.name == "duration_s")
+    lo, hi = meta["lo"], meta["hi"]
+    if not in_range(seconds, lo, hi):
+        raise ConfigError(f"--seconds {seconds!r}: must be a finite number in {range_text(lo, hi)}")
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from zenoh_teleop.common.app.bench import run_benchmarks
 
+    _check_bench_seconds(args.seconds)  # before any benchmark runs
     if args.memory:  # minutes of real time: only on request, never part of "all"
         from zenoh_teleop.common.app.bench_memory import bench_memory
 
